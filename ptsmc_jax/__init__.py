@@ -1,0 +1,86 @@
+"""ptsmc_jax: predefined-time sliding mode control in JAX."""
+
+from ._adaptation import (
+    GradientAdaptation as GradientAdaptation,
+    enn_adaptation as enn_adaptation,
+    mlp_adaptation as mlp_adaptation,
+    rbf_adaptation as rbf_adaptation,
+)
+from ._approximator import (
+    AbstractApproximator as AbstractApproximator,
+    EmotionalNN as EmotionalNN,
+    ExactModel as ExactModel,
+    MLPApproximator as MLPApproximator,
+    RBFNetwork as RBFNetwork,
+    ZeroApproximator as ZeroApproximator,
+    gaussian_basis as gaussian_basis,
+)
+from ._closed_loop import (
+    ClosedLoop as ClosedLoop,
+    ClosedLoopState as ClosedLoopState,
+    Observation as Observation,
+)
+from ._controller import (
+    AbstractController as AbstractController,
+    ControlOutput as ControlOutput,
+    SlidingModeController as SlidingModeController,
+    fixed_time_smc as fixed_time_smc,
+    linear_smc as linear_smc,
+    ptntsmc as ptntsmc,
+)
+from ._friction import (
+    AbstractFriction as AbstractFriction,
+    NoFriction as NoFriction,
+    SmoothStribeckFriction as SmoothStribeckFriction,
+    StribeckFriction as StribeckFriction,
+)
+from ._functions import (
+    AbstractSwitching as AbstractSwitching,
+    HardSign as HardSign,
+    SmoothSign as SmoothSign,
+    abs_power as abs_power,
+    saturated_singular_product as saturated_singular_product,
+    saturation as saturation,
+    signed_power as signed_power,
+)
+from ._integrate import (
+    Metrics as Metrics,
+    Rollout as Rollout,
+    RolloutResult as RolloutResult,
+    integrate as integrate,
+)
+from ._metrics import metrics_from_signals as metrics_from_signals
+from ._paper import PAPER_INITIAL_STATE as PAPER_INITIAL_STATE, paper_example as paper_example
+from ._plant import (
+    AbstractPlant as AbstractPlant,
+    FunctionPlant as FunctionPlant,
+    SingleJointArm as SingleJointArm,
+)
+from ._predefined_time import (
+    predefined_time_gain as predefined_time_gain,
+    predefined_time_law as predefined_time_law,
+    predefined_time_law_slope as predefined_time_law_slope,
+    predefined_time_settling_time as predefined_time_settling_time,
+)
+from ._reaching import (
+    AbstractReachingLaw as AbstractReachingLaw,
+    ConstantRateReachingLaw as ConstantRateReachingLaw,
+    FixedTimeReachingLaw as FixedTimeReachingLaw,
+    PredefinedTimeReachingLaw as PredefinedTimeReachingLaw,
+)
+from ._reference import (
+    AbstractReference as AbstractReference,
+    ConstantReference as ConstantReference,
+    ReferenceSample as ReferenceSample,
+    SinusoidalReference as SinusoidalReference,
+)
+from ._simulate import Response as Response, simulate as simulate
+from ._surface import (
+    AbstractSurface as AbstractSurface,
+    FixedTimeSurface as FixedTimeSurface,
+    LinearSurface as LinearSurface,
+    PredefinedTimeSurface as PredefinedTimeSurface,
+    SurfaceRate as SurfaceRate,
+)
+
+__version__ = "0.1.0"

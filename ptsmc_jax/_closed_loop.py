@@ -1,0 +1,104 @@
+"""The one closed-loop vector field where plant, controller and adaptation meet."""
+
+from typing import Literal, NamedTuple
+
+import equinox as eqx
+import jax.numpy as jnp
+from jaxtyping import Array, ArrayLike, PyTree
+
+from ._adaptation import GradientAdaptation
+from ._approximator import AbstractApproximator, ExactModel
+from ._controller import AbstractController
+from ._custom_types import State
+from ._plant import AbstractPlant
+from ._reference import AbstractReference, SinusoidalReference
+
+
+class ClosedLoopState(NamedTuple):
+    """The integrated state: the plant state ``x`` and the approximator's adaptable leaves."""
+
+    plant: State
+    approximator: PyTree
+
+
+class Observation(NamedTuple):
+    """Signals of the loop at one instant (what metrics and figures are made of)."""
+
+    reference: Array
+    tracking_error: Array
+    error_rate: Array
+    sliding: Array
+    control: Array
+    estimate: Array
+
+
+class ClosedLoop(eqx.Module):
+    """Plant (5), reference, controller (24), approximator (18) and adaptive law (34)-(37).
+
+    The state is ``ClosedLoopState(x, theta)`` where ``theta`` holds the approximator's
+    inexact-array leaves; ``x`` follows (5) under the control and ``theta`` follows the
+    adaptive law driven by the sliding variable. The network input ``delta`` is the plant
+    state ``x`` (``approximator_input="state"``, the default, since ``f`` is a function of
+    ``x``) or the tracking error ``(e, e')`` (``"error"``).
+
+    Every gain is an array leaf, so a ``ClosedLoop`` can be vmapped over or differentiated
+    with respect to without recompiling the rollout.
+    """
+
+    plant: AbstractPlant
+    controller: AbstractController
+    approximator: AbstractApproximator
+    adaptation: GradientAdaptation
+    reference: AbstractReference = eqx.field(default_factory=SinusoidalReference)
+    approximator_input: Literal["state", "error"] = eqx.field(static=True, default="state")
+
+    def __check_init__(self):
+        if self.approximator_input not in ("state", "error"):
+            raise ValueError(
+                f"approximator_input = {self.approximator_input!r} is not allowed: "
+                "use 'state' or 'error'"
+            )
+        if isinstance(self.approximator, ExactModel) and self.approximator_input != "state":
+            raise ValueError(
+                "approximator_input = 'error' is not allowed with ExactModel: f is a function "
+                "of the plant state"
+            )
+        self.adaptation.check_fields(self.approximator)
+
+    def _static_approximator(self) -> AbstractApproximator:
+        return eqx.partition(self.approximator, eqx.is_inexact_array)[1]
+
+    def initial_state(self, x0: ArrayLike) -> ClosedLoopState:
+        """``ClosedLoopState(x0, theta0)`` with ``theta0`` the approximator's initial leaves."""
+        parameters = eqx.filter(self.approximator, eqx.is_inexact_array)
+        return ClosedLoopState(plant=jnp.asarray(x0), approximator=parameters)
+
+    def evaluate(self, t: ArrayLike, state: ClosedLoopState) -> tuple[ClosedLoopState, Observation]:
+        """Return the state derivative and the observed signals at ``(t, state)``."""
+        x = state.plant
+        approximator = eqx.combine(state.approximator, self._static_approximator())
+        reference = self.reference(t)
+        e = x[0] - reference.position
+        edot = x[1] - reference.velocity
+        delta = x if self.approximator_input == "state" else jnp.stack([e, edot])
+        fhat = approximator(delta)
+        output = self.controller(e, edot, reference.acceleration, fhat, self.plant.input_gain(x))
+        dx = self.plant.vector_field(t, x, output.control)
+        dtheta = eqx.filter(self.adaptation(approximator, output.sliding, delta), eqx.is_array)
+        observation = Observation(
+            reference=reference.position,
+            tracking_error=e,
+            error_rate=edot,
+            sliding=output.sliding,
+            control=output.control,
+            estimate=fhat,
+        )
+        return ClosedLoopState(plant=dx, approximator=dtheta), observation
+
+    def vector_field(self, t: ArrayLike, state: ClosedLoopState, args=None) -> ClosedLoopState:
+        """The closed-loop right-hand side, in diffrax's ``(t, y, args)`` convention."""
+        return self.evaluate(t, state)[0]
+
+    def observe(self, t: ArrayLike, state: ClosedLoopState) -> Observation:
+        """The observed signals at ``(t, state)``."""
+        return self.evaluate(t, state)[1]

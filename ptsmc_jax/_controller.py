@@ -1,0 +1,152 @@
+"""Controllers: compositions of a sliding surface, a saturation and a reaching law, (24)."""
+
+import abc
+from typing import NamedTuple
+
+import equinox as eqx
+import jax.numpy as jnp
+from jaxtyping import Array, ArrayLike
+
+from ._functions import AbstractSwitching, HardSign
+from ._reaching import (
+    AbstractReachingLaw,
+    ConstantRateReachingLaw,
+    FixedTimeReachingLaw,
+    PredefinedTimeReachingLaw,
+)
+from ._surface import AbstractSurface, FixedTimeSurface, LinearSurface, PredefinedTimeSurface
+from ._validation import check_positive
+
+
+class ControlOutput(NamedTuple):
+    """The control input and the sliding variable it was computed from."""
+
+    control: Array
+    sliding: Array
+
+
+class AbstractController(eqx.Module):
+    """A tracking controller for plants of the form (5).
+
+    Called with the tracking error ``e``, its rate ``e'`` (6), the reference acceleration
+    ``xd''``, the approximation ``fhat`` of the unknown ``f`` and the known gain ``g``.
+    """
+
+    @abc.abstractmethod
+    def __call__(
+        self,
+        e: ArrayLike,
+        edot: ArrayLike,
+        reference_acceleration: ArrayLike,
+        fhat: ArrayLike,
+        input_gain: ArrayLike,
+    ) -> ControlOutput:
+        """Return ``(u, s)``."""
+
+
+class SlidingModeController(AbstractController):
+    """The equivalent-plus-switching control (24) = (11) + (25):
+
+        u = (1/g) [ xd'' - fhat - sat_h(singular) - regular - r(s) ]
+
+    where ``s' = e'' + singular + regular`` (8) is the surface's derivative and ``r`` the
+    reaching law. With ``fhat = f`` and no disturbance, ``s' = -r(s)`` wherever the saturation
+    is inactive. The PT-NTSMC, the fixed-time baseline and a conventional SMC are all this
+    class with different pieces (`ptntsmc`, `fixed_time_smc`, `linear_smc`).
+    """
+
+    surface: AbstractSurface
+    reaching_law: AbstractReachingLaw
+    saturation_bound: Array = eqx.field(converter=jnp.asarray, default=50.0)
+
+    def __check_init__(self):
+        check_positive("h", self.saturation_bound)
+
+    def __call__(
+        self,
+        e: ArrayLike,
+        edot: ArrayLike,
+        reference_acceleration: ArrayLike,
+        fhat: ArrayLike,
+        input_gain: ArrayLike,
+    ) -> ControlOutput:
+        """``(u, s)`` of (24)."""
+        s = self.surface(e, edot)
+        rate = self.surface.rate_terms(e, edot, self.saturation_bound)
+        acceleration = (
+            reference_acceleration - fhat - rate.singular - rate.regular - self.reaching_law(s)
+        )
+        return ControlOutput(control=acceleration / input_gain, sliding=s)
+
+
+def ptntsmc(
+    *,
+    T1: ArrayLike = 0.5,
+    T2: ArrayLike = 0.5,
+    eta1: ArrayLike = 0.2,
+    eta2: ArrayLike = 0.2,
+    alpha: ArrayLike = 1.0,
+    beta: ArrayLike = 1.0,
+    K: ArrayLike = 30.0,
+    h: ArrayLike = 50.0,
+    switching: AbstractSwitching | None = None,
+) -> SlidingModeController:
+    """The predefined-time non-singular terminal SMC, surface (7), control (24)-(25), sat (10).
+
+    Defaults: ``T1 = T2 = 0.5`` and ``eta1 = eta2 = 0.2`` as in the paper; ``alpha = beta = 1``
+    (the print's slip in (7) then does not matter); ``K = 30`` above the friction bound
+    ``1/I = 22.2`` of the arm; ``h = 50`` (see docs/defaults.md for the measurements).
+    """
+    switching = HardSign() if switching is None else switching
+    return SlidingModeController(
+        surface=PredefinedTimeSurface(T1=T1, eta1=eta1, alpha=alpha, beta=beta),
+        reaching_law=PredefinedTimeReachingLaw(
+            T2=T2, eta2=eta2, alpha=alpha, beta=beta, K=K, switching=switching
+        ),
+        saturation_bound=h,
+    )
+
+
+def fixed_time_smc(
+    *,
+    xi1: ArrayLike = 4.0,
+    xi2: ArrayLike = 4.0,
+    z1: ArrayLike = 0.6,
+    z2: ArrayLike = 1.4,
+    xi3: ArrayLike = 10.0,
+    xi4: ArrayLike = 10.0,
+    v1: ArrayLike = 0.6,
+    v2: ArrayLike = 1.4,
+    D2: ArrayLike = 30.0,
+    h: ArrayLike = 50.0,
+    switching: AbstractSwitching | None = None,
+) -> SlidingModeController:
+    """The fixed-time SMC baseline (50)-(51), in the consistent form of SPEC section 6.
+
+    Departure from the print: (51) prints ``u = -g(x)[f - x1d + ...]``; the consistent form is
+    ``u = (1/g)[xd'' - fhat - ...]``, as for (24).
+    """
+    switching = HardSign() if switching is None else switching
+    return SlidingModeController(
+        surface=FixedTimeSurface(xi1=xi1, xi2=xi2, z1=z1, z2=z2),
+        reaching_law=FixedTimeReachingLaw(
+            xi3=xi3, xi4=xi4, v1=v1, v2=v2, D2=D2, switching=switching
+        ),
+        saturation_bound=h,
+    )
+
+
+def linear_smc(
+    *,
+    slope: ArrayLike = 5.0,
+    rate: ArrayLike = 10.0,
+    K: ArrayLike = 30.0,
+    switching: AbstractSwitching | None = None,
+) -> SlidingModeController:
+    """A conventional SMC: linear surface ``s = e' + c e``, reaching law ``k s + K sign(s)``."""
+    switching = HardSign() if switching is None else switching
+    return SlidingModeController(
+        surface=LinearSurface(slope=slope),
+        reaching_law=ConstantRateReachingLaw(rate=rate, K=K, switching=switching),
+        saturation_bound=1.0,
+    )

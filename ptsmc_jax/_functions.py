@@ -1,0 +1,95 @@
+"""Elementary nonlinearities, finite in value and gradient everywhere.
+
+``|z|^p`` and ``sign(z)|z|^p`` have infinite slope at ``z = 0`` for ``p < 1``, and
+``d/dp |z|^p = |z|^p log|z|`` is ``0 * -inf`` there. Each function below uses the
+double-``where`` pattern: the unsafe branch is evaluated at a harmless stand-in input where it
+would not be selected, so neither the value nor the cotangent of the unselected branch can be
+inf or NaN (see the JAX FAQ, "gradients contain NaN where using where").
+"""
+
+import abc
+
+import equinox as eqx
+import jax.numpy as jnp
+from jaxtyping import Array, ArrayLike
+
+from ._validation import check_positive
+
+
+def abs_power(z: ArrayLike, p: ArrayLike) -> Array:
+    """``|z|^p`` for ``p > 0``, with value 0 and zero gradients (in z and p) at ``z = 0``."""
+    z = jnp.asarray(z)
+    is_zero = z == 0
+    safe = jnp.where(is_zero, jnp.ones_like(z), jnp.abs(z))
+    return jnp.where(is_zero, jnp.zeros_like(z), safe**p)
+
+
+def signed_power(z: ArrayLike, p: ArrayLike) -> Array:
+    """The safe signed power ``sign(z) |z|^p`` (``p > 0``), used by (7), (25), (44), (50)."""
+    z = jnp.asarray(z)
+    return jnp.sign(z) * abs_power(z, p)
+
+
+def saturation(x: ArrayLike, h: ArrayLike) -> Array:
+    """Saturation (10): ``x`` if ``|x| <= h`` else ``h sign(x)``.
+
+    The print reads ``x <= h``; the function is meant symmetric, ``|x| <= h``.
+    """
+    return jnp.clip(x, -h, h)
+
+
+def saturated_singular_product(
+    coefficient: ArrayLike, rate: ArrayLike, z: ArrayLike, p: ArrayLike, h: ArrayLike
+) -> Array:
+    """``sat_h(c * rate * |z|^(-p))`` for ``p >= 0``, finite at ``z = 0`` (terms of (11), (51)).
+
+    This is the singular term of the equivalent control, ``c (1-eta) e' |e|^(-eta)``. Where the
+    product would exceed ``h`` (always the case at ``e = 0``, ``e' != 0``), the saturated value
+    ``h sign(rate)`` is used and the unsaturated branch is evaluated at a safe input. The test
+    ``|c rate| > h |z|^p`` involves only the non-negative power, so it is exact at ``z = 0``.
+    """
+    z = jnp.asarray(z)
+    numerator = coefficient * rate
+    # |z|^0 = 1 even at z = 0 (abs_power returns 0 there, which is right only for p > 0).
+    z_to_p = jnp.where(p == 0, jnp.ones_like(z), abs_power(z, jnp.where(p == 0, 1.0, p)))
+    saturated = jnp.abs(numerator) > h * z_to_p
+    safe_z = jnp.where(saturated | (z == 0), jnp.ones_like(z), jnp.abs(z))
+    unsaturated = numerator * safe_z ** (-p)
+    return jnp.where(saturated, h * jnp.sign(numerator), jnp.clip(unsaturated, -h, h))
+
+
+def switching_exponent(magnitude: ArrayLike, exponent: ArrayLike) -> Array:
+    """``(z+1)/2 + ((1-z)/2) sign(|x| - 1)`` of (50)-(51): ``z`` inside ``|x| < 1``, 1 outside."""
+    return (exponent + 1) / 2 + ((1 - exponent) / 2) * jnp.sign(jnp.asarray(magnitude) - 1)
+
+
+class AbstractSwitching(eqx.Module):
+    """The switching function applied to the sliding variable in ``K sign(s)`` (25)."""
+
+    @abc.abstractmethod
+    def __call__(self, s: ArrayLike) -> Array:
+        """Return the switching function at ``s``."""
+
+
+class HardSign(AbstractSwitching):
+    """``sign(s)``, the discontinuous law of (25). Zero derivative almost everywhere."""
+
+    def __call__(self, s: ArrayLike) -> Array:
+        """Return ``sign(s)``."""
+        return jnp.sign(s)
+
+
+class SmoothSign(AbstractSwitching):
+    """``tanh(s / epsilon)``: a smooth surrogate of ``sign`` for gradient-based tuning.
+
+    ``epsilon`` is an array leaf so it can be annealed or vmapped without recompiling.
+    """
+
+    epsilon: Array = eqx.field(converter=jnp.asarray)
+
+    def __check_init__(self):
+        check_positive("epsilon", self.epsilon)
+
+    def __call__(self, s: ArrayLike) -> Array:
+        """Return ``tanh(s / epsilon)``."""
+        return jnp.tanh(jnp.asarray(s) / self.epsilon)

@@ -1,0 +1,80 @@
+"""The paper's example (section IV): the single-joint arm with friction and its defaults."""
+
+from typing import Literal
+
+import jax.numpy as jnp
+
+from ._adaptation import GradientAdaptation, enn_adaptation, rbf_adaptation
+from ._approximator import (
+    AbstractApproximator,
+    EmotionalNN,
+    ExactModel,
+    RBFNetwork,
+    ZeroApproximator,
+)
+from ._closed_loop import ClosedLoop
+from ._controller import AbstractController, fixed_time_smc, linear_smc, ptntsmc
+from ._friction import NoFriction, StribeckFriction
+from ._plant import SingleJointArm
+from ._reference import SinusoidalReference
+
+ControllerName = Literal["ptntsmc", "fixed_time", "linear"]
+ApproximatorName = Literal["enn", "rbf", "exact", "none"]
+CONTROLLERS: tuple[str, ...] = ("ptntsmc", "fixed_time", "linear")
+APPROXIMATORS: tuple[str, ...] = ("enn", "rbf", "exact", "none")
+
+#: The paper's initial state ``x(0) = (pi/6, 0)``.
+PAPER_INITIAL_STATE = (float(jnp.pi / 6), 0.0)
+#: The box of network inputs the default ENN's centres cover: ``x1`` in [-1.5, 1.5] rad,
+#: ``x2`` in [-3, 3] rad/s (the reference spans [-1, 1] x [-1.05, 1.05]).
+ENN_BOX = ((-1.5, -3.0), (1.5, 3.0))
+ENN_NODES_PER_DIM = 5
+
+
+def default_approximator(
+    name: str, plant: SingleJointArm
+) -> tuple[AbstractApproximator, GradientAdaptation]:
+    """The default approximator for ``name`` and its adaptive law (docs/defaults.md)."""
+    if name == "enn":
+        return EmotionalNN.grid(*ENN_BOX, ENN_NODES_PER_DIM), enn_adaptation()
+    if name == "rbf":
+        return RBFNetwork.grid(*ENN_BOX, ENN_NODES_PER_DIM), rbf_adaptation()
+    if name == "exact":
+        return ExactModel(plant), GradientAdaptation(rates={})
+    if name == "none":
+        return ZeroApproximator(), GradientAdaptation(rates={})
+    raise ValueError(f"approximator = {name!r} is not allowed: use one of {APPROXIMATORS}")
+
+
+def default_controller(name: str) -> AbstractController:
+    """The default controller for ``name`` (docs/defaults.md)."""
+    if name == "ptntsmc":
+        return ptntsmc()
+    if name == "fixed_time":
+        return fixed_time_smc()
+    if name == "linear":
+        return linear_smc()
+    raise ValueError(f"controller = {name!r} is not allowed: use one of {CONTROLLERS}")
+
+
+def paper_example(
+    controller: str = "ptntsmc",
+    approximator: str = "enn",
+    *,
+    friction: bool = True,
+) -> ClosedLoop:
+    """The closed loop of section IV: arm (47), friction (48)-(49), ``xd = sin(pi t / 3)``.
+
+    ``controller`` is ``"ptntsmc"`` (24), ``"fixed_time"`` (50)-(51) or ``"linear"``;
+    ``approximator`` is ``"enn"`` (12)-(18), ``"rbf"``, ``"exact"`` (``fhat = f``) or
+    ``"none"`` (``fhat = 0``). ``friction=False`` removes the disturbance.
+    """
+    plant = SingleJointArm(friction=StribeckFriction() if friction else NoFriction())
+    approx, adaptation = default_approximator(approximator, plant)
+    return ClosedLoop(
+        plant=plant,
+        controller=default_controller(controller),
+        approximator=approx,
+        adaptation=adaptation,
+        reference=SinusoidalReference(),
+    )

@@ -1,0 +1,131 @@
+"""``simulate``: one closed-loop rollout from one initial state, as a response object."""
+
+import diffrax
+import equinox as eqx
+import jax.numpy as jnp
+from jaxtyping import Array, ArrayLike, Float
+
+from ._approximator import AbstractApproximator
+from ._closed_loop import ClosedLoop
+from ._integrate import Metrics, RolloutResult, integrate, step_count
+from ._validation import check_positive, check_state
+
+
+class Response(eqx.Module):
+    """A closed-loop time response (after python-control's ``TimeResponseData``).
+
+    ``time`` holds the saved sample times; every signal is sampled there. ``approximator`` is
+    the approximator module with a leading time axis on its adapted leaves (e.g.
+    ``response.approximator.orbitofrontal_weights`` has shape ``(time, j)``). ``metrics`` are
+    computed at every step, not only at saved samples. ``result`` is a `RolloutResult`.
+    """
+
+    time: Float[Array, " time"]
+    states: Float[Array, "time 2"]
+    reference: Float[Array, " time"]
+    tracking_error: Float[Array, " time"]
+    error_rate: Float[Array, " time"]
+    sliding_variable: Float[Array, " time"]
+    inputs: Float[Array, " time"]
+    estimate: Float[Array, " time"]
+    approximator: AbstractApproximator
+    metrics: Metrics
+    result: RolloutResult
+
+    @property
+    def successful(self) -> Array:
+        """``True`` where the rollout did not diverge."""
+        return self.result == RolloutResult.successful
+
+
+@eqx.filter_jit
+def _simulate(
+    system: ClosedLoop,
+    x0: Array,
+    t0: float,
+    t1: float,
+    dt: float,
+    solver: diffrax.AbstractSolver,
+    save_every: int | None,
+    tolerance: float,
+    state_bound: float,
+    checkpoint: bool,
+    throw: bool,
+) -> Response:
+    rollout = integrate(
+        system.vector_field,
+        system.observe,
+        system.initial_state(x0),
+        t0=t0,
+        t1=t1,
+        dt=dt,
+        solver=solver,
+        save_every=save_every,
+        tolerance=tolerance,
+        state_bound=state_bound,
+        checkpoint=checkpoint,
+    )
+    observation = rollout.observations
+    static = eqx.partition(system.approximator, eqx.is_inexact_array)[1]
+    response = Response(
+        time=rollout.ts,
+        states=rollout.ys.plant,
+        reference=observation.reference,
+        tracking_error=observation.tracking_error,
+        error_rate=observation.error_rate,
+        sliding_variable=observation.sliding,
+        inputs=observation.control,
+        estimate=observation.estimate,
+        approximator=eqx.combine(rollout.ys.approximator, static),
+        metrics=rollout.metrics,
+        result=rollout.result,
+    )
+    if throw:
+        response = rollout.result.error_if(response, rollout.result != RolloutResult.successful)
+    return response
+
+
+def simulate(
+    system: ClosedLoop,
+    x0: ArrayLike,
+    *,
+    t0: float = 0.0,
+    t1: float = 2.0,
+    dt: float = 1e-4,
+    solver: diffrax.AbstractSolver | None = None,
+    save_every: int | None = 1,
+    tolerance: float = 1e-2,
+    state_bound: float = 1e8,
+    checkpoint: bool = False,
+    throw: bool = True,
+) -> Response:
+    """Simulate the closed loop (5)+(24)+(34)-(37) from the plant state ``x0`` over ``[t0, t1]``.
+
+    Fixed step ``dt`` with a diffrax ``solver`` (``diffrax.Euler()`` by default; any explicit
+    diffrax solver works). The step is fixed because the switching term makes the vector field
+    discontinuous on ``s = 0`` (see the `integrate` docs). ``save_every`` thins the saved
+    samples (``None``: only the end), ``tolerance`` is the band of the settling and reaching
+    times, ``state_bound`` the magnitude beyond which the rollout is declared diverged.
+    ``throw=True`` raises if the rollout diverged; with ``throw=False`` the ``result`` and
+    ``metrics.divergence_time`` of the response say so (use it under ``vmap``).
+
+    Compiled once per ``system`` structure and set of options: new gains or a new ``x0`` of the
+    same shape reuse the compiled rollout.
+    """
+    check_state("x0", x0, (2,))
+    check_positive("dt", dt)
+    step_count(t0, t1, dt)
+    solver = diffrax.Euler() if solver is None else solver
+    return _simulate(
+        system,
+        jnp.asarray(x0, dtype=float),
+        float(t0),
+        float(t1),
+        float(dt),
+        solver,
+        save_every,
+        float(tolerance),
+        float(state_bound),
+        checkpoint,
+        throw,
+    )

@@ -1,0 +1,77 @@
+"""Input checks that raise a ValueError naming the parameter, its value and what is allowed.
+
+Checks run on concrete values only: a traced value (inside ``jit``/``vmap``/``grad``) has no
+value to check at construction time, so it passes through; rollouts flag what goes wrong
+numerically instead (see ``RolloutResult``).
+"""
+
+import math
+
+import jax
+import numpy as np
+
+
+def _concrete(value) -> np.ndarray | None:
+    if isinstance(value, jax.core.Tracer):
+        return None
+    try:
+        return np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"expected a real number, got {value!r}") from None
+
+
+def _fmt(array: np.ndarray) -> str:
+    return repr(array.item()) if array.ndim == 0 else np.array2string(array, precision=6)
+
+
+def check_interval(
+    name: str,
+    value,
+    *,
+    lower: float = -math.inf,
+    upper: float = math.inf,
+    lower_open: bool = True,
+    upper_open: bool = True,
+) -> None:
+    """Raise ``ValueError`` unless every element of ``value`` lies in the interval."""
+    array = _concrete(value)
+    if array is None:
+        return
+    if array.size == 0:
+        raise ValueError(f"{name} is empty; it must hold at least one value")
+    lo_ok = array > lower if lower_open else array >= lower
+    hi_ok = array < upper if upper_open else array <= upper
+    # NaN fails both comparisons, and inf fails the open upper bound inf: both are rejected.
+    if not np.all(lo_ok & hi_ok):
+        interval = f"{'(' if lower_open else '['}{lower:g}, {upper:g}{')' if upper_open else ']'}"
+        raise ValueError(f"{name} = {_fmt(array)} is not allowed: {name} must lie in {interval}")
+
+
+def check_positive(name: str, value) -> None:
+    """Raise ``ValueError`` unless ``value > 0`` (elementwise, finite)."""
+    check_interval(name, value, lower=0.0, lower_open=True)
+
+
+def check_nonnegative(name: str, value) -> None:
+    """Raise ``ValueError`` unless ``value >= 0`` (elementwise, finite)."""
+    check_interval(name, value, lower=0.0, lower_open=False)
+
+
+def check_exponent(name: str, value) -> None:
+    """Raise ``ValueError`` unless ``0 < value < 1`` (the eta of Lemma 1)."""
+    check_interval(name, value, lower=0.0, upper=1.0)
+
+
+def check_state(name: str, value, shape: tuple[int, ...]) -> None:
+    """Raise ``ValueError`` unless ``value`` has ``shape`` and holds only finite numbers."""
+    if isinstance(value, jax.core.Tracer):
+        if value.shape != shape:
+            raise ValueError(f"{name} has shape {value.shape}; expected shape {shape}")
+        return
+    array = np.asarray(value, dtype=float)
+    if array.shape != shape:
+        raise ValueError(f"{name} has shape {array.shape}; expected shape {shape}")
+    if not np.all(np.isfinite(array)):
+        raise ValueError(
+            f"{name} = {_fmt(array)} is not allowed: {name} must be finite (no NaN/inf)"
+        )
