@@ -4,7 +4,6 @@ import abc
 from typing import NamedTuple
 
 import equinox as eqx
-import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike
 
 from ._functions import AbstractSwitching, HardSign
@@ -15,7 +14,7 @@ from ._reaching import (
     PredefinedTimeReachingLaw,
 )
 from ._surface import AbstractSurface, FixedTimeSurface, LinearSurface, PredefinedTimeSurface
-from ._validation import check_positive
+from ._validation import as_float_array, check_positive
 
 
 class ControlOutput(NamedTuple):
@@ -57,7 +56,7 @@ class SlidingModeController(AbstractController):
 
     surface: AbstractSurface
     reaching_law: AbstractReachingLaw
-    saturation_bound: Array = eqx.field(converter=jnp.asarray, default=50.0)
+    saturation_bound: Array = eqx.field(converter=as_float_array, default=50.0)
 
     def __check_init__(self):
         check_positive("h", self.saturation_bound)

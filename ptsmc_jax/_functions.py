@@ -13,7 +13,7 @@ import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike
 
-from ._validation import check_positive
+from ._validation import as_float_array, check_positive
 
 
 def abs_power(z: ArrayLike, p: ArrayLike) -> Array:
@@ -85,7 +85,7 @@ class SmoothSign(AbstractSwitching):
     ``epsilon`` is an array leaf so it can be annealed or vmapped without recompiling.
     """
 
-    epsilon: Array = eqx.field(converter=jnp.asarray)
+    epsilon: Array = eqx.field(converter=as_float_array)
 
     def __check_init__(self):
         check_positive("epsilon", self.epsilon)

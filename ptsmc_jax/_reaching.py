@@ -8,7 +8,13 @@ from jaxtyping import Array, ArrayLike
 
 from ._functions import AbstractSwitching, HardSign, signed_power, switching_exponent
 from ._predefined_time import predefined_time_law
-from ._validation import check_exponent, check_interval, check_nonnegative, check_positive
+from ._validation import (
+    as_float_array,
+    check_exponent,
+    check_interval,
+    check_nonnegative,
+    check_positive,
+)
 
 
 class AbstractReachingLaw(eqx.Module):
@@ -28,11 +34,11 @@ class PredefinedTimeReachingLaw(AbstractReachingLaw):
     exceed the bound on approximation error plus disturbance (39)-(40).
     """
 
-    T2: Array = eqx.field(converter=jnp.asarray, default=0.5)
-    eta2: Array = eqx.field(converter=jnp.asarray, default=0.2)
-    alpha: Array = eqx.field(converter=jnp.asarray, default=1.0)
-    beta: Array = eqx.field(converter=jnp.asarray, default=1.0)
-    K: Array = eqx.field(converter=jnp.asarray, default=30.0)
+    T2: Array = eqx.field(converter=as_float_array, default=0.5)
+    eta2: Array = eqx.field(converter=as_float_array, default=0.2)
+    alpha: Array = eqx.field(converter=as_float_array, default=1.0)
+    beta: Array = eqx.field(converter=as_float_array, default=1.0)
+    K: Array = eqx.field(converter=as_float_array, default=30.0)
     switching: AbstractSwitching = eqx.field(default_factory=HardSign)
 
     def __check_init__(self):
@@ -54,11 +60,11 @@ class FixedTimeReachingLaw(AbstractReachingLaw):
     ``l3``, ``l4`` switch between ``v1``/``v2`` inside ``|s| < 1`` and 1 outside, like (50).
     """
 
-    xi3: Array = eqx.field(converter=jnp.asarray, default=10.0)
-    xi4: Array = eqx.field(converter=jnp.asarray, default=10.0)
-    v1: Array = eqx.field(converter=jnp.asarray, default=0.6)
-    v2: Array = eqx.field(converter=jnp.asarray, default=1.4)
-    D2: Array = eqx.field(converter=jnp.asarray, default=30.0)
+    xi3: Array = eqx.field(converter=as_float_array, default=10.0)
+    xi4: Array = eqx.field(converter=as_float_array, default=10.0)
+    v1: Array = eqx.field(converter=as_float_array, default=0.6)
+    v2: Array = eqx.field(converter=as_float_array, default=1.4)
+    D2: Array = eqx.field(converter=as_float_array, default=30.0)
     switching: AbstractSwitching = eqx.field(default_factory=HardSign)
 
     def __check_init__(self):
@@ -83,8 +89,8 @@ class FixedTimeReachingLaw(AbstractReachingLaw):
 class ConstantRateReachingLaw(AbstractReachingLaw):
     """``r(s) = k s + K sign(s)``: the conventional exponential reaching law."""
 
-    rate: Array = eqx.field(converter=jnp.asarray, default=10.0)
-    K: Array = eqx.field(converter=jnp.asarray, default=30.0)
+    rate: Array = eqx.field(converter=as_float_array, default=10.0)
+    K: Array = eqx.field(converter=as_float_array, default=30.0)
     switching: AbstractSwitching = eqx.field(default_factory=HardSign)
 
     def __check_init__(self):

@@ -27,10 +27,10 @@ class AbstractReference(eqx.Module):
 class SinusoidalReference(AbstractReference):
     """``xd = offset + amplitude sin(frequency t + phase)``; the paper's is ``sin(pi t / 3)``."""
 
-    amplitude: Array = eqx.field(converter=jnp.asarray, default=1.0)
-    frequency: Array = eqx.field(converter=jnp.asarray, default=jnp.pi / 3)
-    phase: Array = eqx.field(converter=jnp.asarray, default=0.0)
-    offset: Array = eqx.field(converter=jnp.asarray, default=0.0)
+    amplitude: Array = eqx.field(converter=as_float_array, default=1.0)
+    frequency: Array = eqx.field(converter=as_float_array, default=jnp.pi / 3)
+    phase: Array = eqx.field(converter=as_float_array, default=0.0)
+    offset: Array = eqx.field(converter=as_float_array, default=0.0)
 
     def __call__(self, t: ArrayLike) -> ReferenceSample:
         """Return ``(xd, xd', xd'')`` at time ``t``."""
@@ -46,7 +46,7 @@ class SinusoidalReference(AbstractReference):
 class ConstantReference(AbstractReference):
     """A set point ``xd = value`` (regulation)."""
 
-    value: Array = eqx.field(converter=jnp.asarray, default=0.0)
+    value: Array = eqx.field(converter=as_float_array, default=0.0)
 
     def __call__(self, t: ArrayLike) -> ReferenceSample:
         """Return ``(value, 0, 0)``."""

@@ -75,3 +75,12 @@ def check_state(name: str, value, shape: tuple[int, ...]) -> None:
         raise ValueError(
             f"{name} = {_fmt(array)} is not allowed: {name} must be finite (no NaN/inf)"
         )
+
+
+def as_float_array(value) -> jax.Array:
+    """Convert a gain to a (non-weakly-typed) floating array leaf of the default float dtype."""
+    import jax.numpy as jnp
+
+    if isinstance(value, jax.core.Tracer):
+        return value
+    return jnp.asarray(value, dtype=jnp.result_type(float))
