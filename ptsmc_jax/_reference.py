@@ -7,6 +7,8 @@ import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike
 
+from ._validation import as_float_array
+
 
 class ReferenceSample(NamedTuple):
     """``(xd, xd', xd'')`` at one time."""
