@@ -36,13 +36,15 @@ class RolloutResult(eqx.Enumeration):
 class Metrics(eqx.Module):
     """Performance measures of SPEC section 7, computed online over the rollout.
 
-    ``settling_time``: the time of the first sample after the last one with ``|e| > tolerance``
-    (``t0`` if ``|e|`` never leaves the band, ``inf`` if it is outside at the end), resolution
-    one step. ``reaching_time``: the same on ``s``. ``ise``, ``iae``, ``itae``: integrals of
-    ``e^2``, ``|e|``, ``t|e|``; ``control_effort``: integral of ``u^2`` (trapezoidal rule on
-    the step grid). ``chattering``: total variation ``sum |u_k - u_(k-1)|``. ``peak_control``:
-    ``max |u|``. ``divergence_time``: the first step end at which the state was non-finite or
-    out of bounds (``inf`` if never); metrics stop accumulating there.
+    - ``settling_time``: the time of the first sample after the last one with
+      ``|e| > tolerance`` (``t0`` if ``|e|`` never leaves the band, ``inf`` if it is outside at
+      the end); resolution one step.
+    - ``reaching_time``: the same on ``s``, with the band ``sliding_tolerance``.
+    - ``ise``, ``iae``, ``itae``: integrals of ``e^2``, ``|e|``, ``t|e|``; ``control_effort``:
+      integral of ``u^2`` (trapezoidal rule on the step grid).
+    - ``chattering``: total variation ``sum |u_k - u_(k-1)|``; ``peak_control``: ``max |u|``.
+    - ``divergence_time``: the first step end at which the state was non-finite or out of
+      bounds (``inf`` if never); metrics stop accumulating there.
     """
 
     settling_time: Array
@@ -102,13 +104,15 @@ def _integrands(t, e, u) -> Array:
     return jnp.stack([e * e, jnp.abs(e), t * jnp.abs(e), u * u])
 
 
-def _accumulate(acc: _Accumulator, k, t, dt, observation, tolerance, alive) -> _Accumulator:
+def _accumulate(
+    acc: _Accumulator, k, t, dt, observation, tolerance, sliding_tolerance, alive
+) -> _Accumulator:
     """Fold the sample ``k`` at time ``t`` into the running metrics (masked by ``alive``)."""
     e, s, u = observation.tracking_error, observation.sliding, observation.control
     values = _integrands(t, e, u)
     updated = _Accumulator(
         error_exit=jnp.where(jnp.abs(e) > tolerance, t + dt, acc.error_exit),
-        sliding_exit=jnp.where(jnp.abs(s) > tolerance, t + dt, acc.sliding_exit),
+        sliding_exit=jnp.where(jnp.abs(s) > sliding_tolerance, t + dt, acc.sliding_exit),
         ise=acc.ise + dt * values[0],
         iae=acc.iae + dt * values[1],
         itae=acc.itae + dt * values[2],
@@ -178,6 +182,7 @@ def integrate(
     solver: diffrax.AbstractSolver | None = None,
     save_every: int | None = 1,
     tolerance: float = 1e-2,
+    sliding_tolerance: float | None = None,
     state_bound: float = 1e8,
     checkpoint: bool = False,
 ) -> Rollout:
@@ -185,7 +190,8 @@ def integrate(
 
     ``observe(t, y)`` returns an object with ``tracking_error``, ``sliding`` and ``control``
     fields (an `Observation`); metrics of SPEC section 7 are accumulated from it at every
-    step. ``save_every=k`` saves the state and observation at every k-th step and at ``t1``;
+    step (``tolerance`` is the band of ``e``, ``sliding_tolerance`` that of ``s``, by default
+    the same). ``save_every=k`` saves the state and observation at every k-th step and at ``t1``;
     ``None`` saves only the end, so memory does not grow with the horizon. A state that becomes
     non-finite or exceeds ``state_bound`` is frozen at its last good value, its metrics stop
     accumulating and ``result`` says why. ``checkpoint=True`` rematerialises each step in
@@ -193,6 +199,8 @@ def integrate(
     """
     num_steps = step_count(t0, t1, dt)
     check_positive("tolerance", tolerance)
+    sliding_tolerance = tolerance if sliding_tolerance is None else sliding_tolerance
+    check_positive("sliding_tolerance", sliding_tolerance)
     check_positive("state_bound", state_bound)
     if save_every is not None:
         check_interval("save_every", save_every, lower=1, lower_open=False)
@@ -212,7 +220,7 @@ def integrate(
         t = time(k)
         alive = result == RolloutResult.successful
         observation = observe(t, y)
-        acc = _accumulate(acc, k, t, dt, observation, tolerance, alive)
+        acc = _accumulate(acc, k, t, dt, observation, tolerance, sliding_tolerance, alive)
         y1, _, _, solver_state, solver_result = solver.step(
             terms, t, t + dt, y, args, solver_state, made_jump=False
         )
@@ -268,7 +276,7 @@ def integrate(
     t_end = time(k)
     alive = result == RolloutResult.successful
     last_observation = observe(t_end, y)
-    acc = _accumulate(acc, k, t_end, dt, last_observation, tolerance, alive)
+    acc = _accumulate(acc, k, t_end, dt, last_observation, tolerance, sliding_tolerance, alive)
     last_values = jnp.where(
         alive,
         _integrands(t_end, last_observation.tracking_error, last_observation.control),

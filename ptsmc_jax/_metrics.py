@@ -15,6 +15,7 @@ def metrics_from_signals(
     control: Float[ArrayLike, " time"],
     *,
     tolerance: float = 1e-2,
+    sliding_tolerance: float | None = None,
 ) -> Metrics:
     """Settling and reaching times, ISE/IAE/ITAE, effort, chattering and peak of sampled signals.
 
@@ -34,10 +35,11 @@ def metrics_from_signals(
         estimate=zero,
     )
     alive = jnp.asarray(True)
+    sliding_tolerance = tolerance if sliding_tolerance is None else sliding_tolerance
 
     def fold(acc, sample):
         k, t, observation = sample
-        return _accumulate(acc, k, t, dt, observation, tolerance, alive), None
+        return _accumulate(acc, k, t, dt, observation, tolerance, sliding_tolerance, alive), None
 
     indices = jnp.arange(time.shape[0])
     acc, _ = jax.lax.scan(

@@ -48,6 +48,7 @@ def _simulate(
     solver: diffrax.AbstractSolver,
     save_every: int | None,
     tolerance: float,
+    sliding_tolerance: float | None,
     state_bound: float,
     checkpoint: bool,
     throw: bool,
@@ -62,6 +63,7 @@ def _simulate(
         solver=solver,
         save_every=save_every,
         tolerance=tolerance,
+        sliding_tolerance=sliding_tolerance,
         state_bound=state_bound,
         checkpoint=checkpoint,
     )
@@ -95,6 +97,7 @@ def simulate(
     solver: diffrax.AbstractSolver | None = None,
     save_every: int | None = 1,
     tolerance: float = 1e-2,
+    sliding_tolerance: float | None = None,
     state_bound: float = 1e8,
     checkpoint: bool = False,
     throw: bool = True,
@@ -104,8 +107,9 @@ def simulate(
     Fixed step ``dt`` with a diffrax ``solver`` (``diffrax.Euler()`` by default; any explicit
     diffrax solver works). The step is fixed because the switching term makes the vector field
     discontinuous on ``s = 0`` (see the `integrate` docs). ``save_every`` thins the saved
-    samples (``None``: only the end), ``tolerance`` is the band of the settling and reaching
-    times, ``state_bound`` the magnitude beyond which the rollout is declared diverged.
+    samples (``None``: only the end), ``tolerance`` is the band of the settling time of ``e``
+    and ``sliding_tolerance`` that of the reaching time of ``s`` (default: the same),
+    ``state_bound`` the magnitude beyond which the rollout is declared diverged.
     ``throw=True`` raises if the rollout diverged; with ``throw=False`` the ``result`` and
     ``metrics.divergence_time`` of the response say so (use it under ``vmap``).
 
@@ -125,6 +129,7 @@ def simulate(
         solver,
         save_every,
         float(tolerance),
+        None if sliding_tolerance is None else float(sliding_tolerance),
         float(state_bound),
         checkpoint,
         throw,
