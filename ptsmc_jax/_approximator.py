@@ -12,9 +12,9 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, ArrayLike, Float, PRNGKeyArray
+from jaxtyping import Array, Float, PRNGKeyArray
 
-from ._custom_types import Scalar
+from ._custom_types import BoxCorner, Scalar
 from ._plant import AbstractPlant
 from ._validation import check_positive
 
@@ -27,7 +27,7 @@ class AbstractApproximator(eqx.Module):
         """Return ``fhat(delta)``."""
 
 
-def _grid(lower: ArrayLike, upper: ArrayLike, nodes_per_dim: int) -> tuple[np.ndarray, float]:
+def _grid(lower: BoxCorner, upper: BoxCorner, nodes_per_dim: int) -> tuple[np.ndarray, float]:
     lower_arr, upper_arr = np.atleast_1d(lower).astype(float), np.atleast_1d(upper).astype(float)
     if lower_arr.shape != upper_arr.shape or np.any(upper_arr <= lower_arr):
         raise ValueError(
@@ -78,8 +78,8 @@ class EmotionalNN(AbstractApproximator):
     @classmethod
     def grid(
         cls,
-        lower: ArrayLike,
-        upper: ArrayLike,
+        lower: BoxCorner,
+        upper: BoxCorner,
         nodes_per_dim: int,
         *,
         width: float | None = None,
@@ -123,7 +123,7 @@ class RBFNetwork(AbstractApproximator):
 
     @classmethod
     def grid(
-        cls, lower: ArrayLike, upper: ArrayLike, nodes_per_dim: int, *, width: float | None = None
+        cls, lower: BoxCorner, upper: BoxCorner, nodes_per_dim: int, *, width: float | None = None
     ) -> "RBFNetwork":
         """An RBF network with centres on a grid over ``[lower, upper]`` and zero weights."""
         centres, spacing = _grid(lower, upper, nodes_per_dim)
@@ -156,7 +156,7 @@ class MLPApproximator(AbstractApproximator):
         mlp = eqx.tree_at(
             lambda m: (m.layers[-1].weight, m.layers[-1].bias),
             mlp,
-            (jnp.zeros_like(last.weight), jnp.zeros_like(last.bias)),
+            (jnp.zeros_like(last.weight), jnp.zeros_like(last.bias)),  # pyright: ignore
         )
         return cls(mlp=mlp)
 
@@ -180,4 +180,4 @@ class ZeroApproximator(AbstractApproximator):
 
     def __call__(self, delta: Float[Array, " n"]) -> Scalar:
         """Return 0."""
-        return jnp.zeros_like(delta[0])
+        return jnp.zeros((), dtype=jnp.asarray(delta).dtype)

@@ -35,6 +35,7 @@ def saturation(x: ArrayLike, h: ArrayLike) -> Array:
 
     The print reads ``x <= h``; the function is meant symmetric, ``|x| <= h``.
     """
+    h = jnp.asarray(h)
     return jnp.clip(x, -h, h)
 
 
@@ -48,18 +49,19 @@ def saturated_singular_product(
     ``h sign(rate)`` is used and the unsaturated branch is evaluated at a safe input. The test
     ``|c rate| > h |z|^p`` involves only the non-negative power, so it is exact at ``z = 0``.
     """
-    z = jnp.asarray(z)
-    numerator = coefficient * rate
+    z, p, h = jnp.asarray(z), jnp.asarray(p), jnp.asarray(h)
+    numerator = jnp.asarray(coefficient) * jnp.asarray(rate)
     # |z|^0 = 1 even at z = 0 (abs_power returns 0 there, which is right only for p > 0).
     z_to_p = jnp.where(p == 0, jnp.ones_like(z), abs_power(z, jnp.where(p == 0, 1.0, p)))
     saturated = jnp.abs(numerator) > h * z_to_p
     safe_z = jnp.where(saturated | (z == 0), jnp.ones_like(z), jnp.abs(z))
     unsaturated = numerator * safe_z ** (-p)
-    return jnp.where(saturated, h * jnp.sign(numerator), jnp.clip(unsaturated, -h, h))
+    return jnp.where(saturated, h * jnp.sign(numerator), saturation(unsaturated, h))
 
 
 def switching_exponent(magnitude: ArrayLike, exponent: ArrayLike) -> Array:
     """``(z+1)/2 + ((1-z)/2) sign(|x| - 1)`` of (50)-(51): ``z`` inside ``|x| < 1``, 1 outside."""
+    exponent = jnp.asarray(exponent)
     return (exponent + 1) / 2 + ((1 - exponent) / 2) * jnp.sign(jnp.asarray(magnitude) - 1)
 
 

@@ -210,7 +210,7 @@ def integrate(
                 f"steps {num_steps}"
             )
     solver = diffrax.Euler() if solver is None else solver
-    terms = diffrax.ODETerm(vector_field)
+    terms = diffrax.ODETerm(vector_field)  # pyright: ignore[reportArgumentType]
     leaves = jax.tree.leaves(y0)
     dtype = jnp.result_type(*leaves) if leaves else jnp.result_type(float)
     time = lambda k: jnp.asarray(t0, dtype) + jnp.asarray(k, dtype) * jnp.asarray(dt, dtype)

@@ -18,7 +18,7 @@ def predefined_time_gain(
     *, T: ArrayLike, eta: ArrayLike, alpha: ArrayLike, beta: ArrayLike
 ) -> Array:
     """``k = pi / (eta T sqrt(alpha beta))``, the gain of Lemma 1 (2)."""
-    return jnp.pi / (eta * T * jnp.sqrt(alpha * beta))
+    return jnp.asarray(jnp.pi / (eta * T * jnp.sqrt(alpha * beta)))
 
 
 def predefined_time_law(
@@ -75,4 +75,5 @@ def predefined_time_settling_time(
     """
     _check(T, eta, alpha, beta)
     V0 = 0.5 * jnp.square(jnp.asarray(z0))
-    return (2 * T / jnp.pi) * jnp.arctan(jnp.sqrt(beta / alpha) * abs_power(V0, eta / 2))
+    ratio = jnp.sqrt(jnp.asarray(beta) / jnp.asarray(alpha))
+    return jnp.asarray(2 * T / jnp.pi) * jnp.arctan(ratio * abs_power(V0, jnp.asarray(eta) / 2))

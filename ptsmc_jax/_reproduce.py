@@ -139,7 +139,7 @@ def write_figures(runs, summary, config: ReproduceConfig, out_dir: Path) -> list
         for ax, zoom in zip(axes, (None, 1.0), strict=True):
             for i, (name, (response, _)) in enumerate(runs.items()):
                 kwargs = {"reference": i == 0} if draw is plotting.tracking_plot else {}
-                draw(response, ax=ax, label=LABELS.get(name, name), **kwargs)
+                draw(response, ax=ax, label=(LABELS.get(name) or name), **kwargs)
             if zoom is not None:
                 ax.set_xlim(0, zoom)
                 ax.set_title("first second")
@@ -150,7 +150,7 @@ def write_figures(runs, summary, config: ReproduceConfig, out_dir: Path) -> list
 
     fig, ax = plt.subplots(figsize=(7, 4), layout="constrained")
     times = {
-        LABELS.get(name, name): {
+        (LABELS.get(name) or name): {
             f"reaching of s, band {config.tolerance:g}": float(response.metrics.reaching_time),
             f"reaching of s, band {config.residual_tolerance:g}": _residual_reaching(
                 response, config

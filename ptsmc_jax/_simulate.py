@@ -3,10 +3,11 @@
 import diffrax
 import equinox as eqx
 import jax.numpy as jnp
-from jaxtyping import Array, ArrayLike, Float
+from jaxtyping import Array, Float
 
 from ._approximator import AbstractApproximator
 from ._closed_loop import ClosedLoop
+from ._custom_types import BoxCorner
 from ._integrate import Metrics, RolloutResult, integrate, step_count
 from ._validation import check_positive, check_state
 
@@ -89,7 +90,7 @@ def _simulate(
 
 def simulate(
     system: ClosedLoop,
-    x0: ArrayLike,
+    x0: BoxCorner,
     *,
     t0: float = 0.0,
     t1: float = 2.0,

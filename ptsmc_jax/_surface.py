@@ -58,7 +58,7 @@ class PredefinedTimeSurface(AbstractSurface):
 
     def __call__(self, e: ArrayLike, edot: ArrayLike) -> Array:
         """``s = e' + phi(e; T1, eta1)`` (7)."""
-        return edot + predefined_time_law(
+        return jnp.asarray(edot) + predefined_time_law(
             e, T=self.T1, eta=self.eta1, alpha=self.alpha, beta=self.beta
         )
 
@@ -100,7 +100,7 @@ class FixedTimeSurface(AbstractSurface):
     def __call__(self, e: ArrayLike, edot: ArrayLike) -> Array:
         """``s`` of (50)."""
         l1, l2 = self._exponents(e)
-        return edot + self.xi1 * signed_power(e, l1) + self.xi2 * signed_power(e, l2)
+        return jnp.asarray(edot) + self.xi1 * signed_power(e, l1) + self.xi2 * signed_power(e, l2)
 
     def rate_terms(self, e: ArrayLike, edot: ArrayLike, h: ArrayLike) -> SurfaceRate:
         """``(sat(xi1 l1 |e|^(l1-1) e'), xi2 l2 |e|^(l2-1) e')`` of (51)."""

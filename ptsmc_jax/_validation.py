@@ -9,10 +9,11 @@ import math
 
 import jax
 import numpy as np
+from jax.core import Tracer
 
 
 def _concrete(value) -> np.ndarray | None:
-    if isinstance(value, jax.core.Tracer):
+    if isinstance(value, Tracer):
         return None
     try:
         return np.asarray(value, dtype=float)
@@ -64,7 +65,7 @@ def check_exponent(name: str, value) -> None:
 
 def check_state(name: str, value, shape: tuple[int, ...]) -> None:
     """Raise ``ValueError`` unless ``value`` has ``shape`` and holds only finite numbers."""
-    if isinstance(value, jax.core.Tracer):
+    if isinstance(value, Tracer):
         if value.shape != shape:
             raise ValueError(f"{name} has shape {value.shape}; expected shape {shape}")
         return
@@ -81,6 +82,6 @@ def as_float_array(value) -> jax.Array:
     """Convert a gain to a (non-weakly-typed) floating array leaf of the default float dtype."""
     import jax.numpy as jnp
 
-    if isinstance(value, jax.core.Tracer):
+    if isinstance(value, Tracer):
         return value
     return jnp.asarray(value, dtype=jnp.result_type(float))
