@@ -70,12 +70,23 @@ class GradientAdaptation(eqx.Module):
 
     def __call__(self, approximator: AbstractApproximator, s: ArrayLike, delta: Array) -> PyTree:
         """The time derivative of the approximator's inexact-array leaves (``None`` elsewhere)."""
+        return self.from_gradient(eqx.filter_grad(lambda a: a(delta))(approximator), s)
+
+    def from_gradient(self, gradient: PyTree, s: ArrayLike) -> PyTree:
+        """The same derivative from a precomputed ``dfhat/dtheta`` (as `ClosedLoop` does)."""
         s = jnp.asarray(s)
-        gradient = eqx.filter_grad(lambda a: a(delta))(approximator)
         derivative = jax.tree.map(jnp.zeros_like, gradient)
         names = list(self.rates)
         if not names:
             return derivative
+        scales = [self.rates[name] * _gate(self.gates[name], s) for name in names]
+        adapted = [
+            jax.tree.map(functools.partial(jnp.multiply, scale), getattr(gradient, name))
+            for name, scale in zip(names, scales, strict=True)
+        ]
+        return eqx.tree_at(
+            lambda tree: [getattr(tree, name) for name in names], derivative, adapted
+        )
         scales = [self.rates[name] * _gate(self.gates[name], s) for name in names]
         adapted = [
             jax.tree.map(functools.partial(jnp.multiply, scale), getattr(gradient, name))

@@ -81,10 +81,11 @@ class ClosedLoop(eqx.Module):
         e = x[0] - reference.position
         edot = x[1] - reference.velocity
         delta = x if self.approximator_input == "state" else jnp.stack([e, edot])
-        fhat = approximator(delta)
+        # One forward-and-reverse pass gives fhat and dfhat/dtheta for the adaptive law.
+        fhat, gradient = eqx.filter_value_and_grad(lambda a: a(delta))(approximator)
         output = self.controller(e, edot, reference.acceleration, fhat, self.plant.input_gain(x))
         dx = self.plant.vector_field(t, x, output.control)
-        dtheta = eqx.filter(self.adaptation(approximator, output.sliding, delta), eqx.is_array)
+        dtheta = eqx.filter(self.adaptation.from_gradient(gradient, output.sliding), eqx.is_array)
         observation = Observation(
             reference=reference.position,
             tracking_error=e,
