@@ -54,8 +54,10 @@ def saturated_singular_product(
     # |z|^0 = 1 even at z = 0 (abs_power returns 0 there, which is right only for p > 0).
     z_to_p = jnp.where(p == 0, jnp.ones_like(z), abs_power(z, jnp.where(p == 0, 1.0, p)))
     saturated = jnp.abs(numerator) > h * z_to_p
-    safe_z = jnp.where(saturated | (z == 0), jnp.ones_like(z), jnp.abs(z))
-    unsaturated = numerator * safe_z ** (-p)
+    # Divide by |z|^p instead of multiplying by |z|^(-p): d/dz |z|^(-p) = -p |z|^(-p-1)
+    # overflows to inf for tiny |z| (~1e-257), and 0 * inf made the gradient NaN at rate = 0.
+    safe_z_to_p = jnp.where(saturated | (z == 0), jnp.ones_like(z_to_p), z_to_p)
+    unsaturated = numerator / safe_z_to_p
     return jnp.where(saturated, h * jnp.sign(numerator), saturation(unsaturated, h))
 
 

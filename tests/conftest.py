@@ -1,0 +1,29 @@
+"""Test configuration, after diffrax's ``test/conftest.py``.
+
+float64 is enabled at import time, before any test module builds an equinox module: the gains
+are converted to the default float dtype when a module is constructed, and the comparisons
+against closed forms (SPEC section 2) need double precision.
+"""
+
+import jax
+import jax.random as jr
+import pytest
+
+jax.config.update("jax_enable_x64", True)
+
+
+class _KeyGenerator:
+    """Hands out a fresh PRNG key per call, deterministically per test."""
+
+    def __init__(self, seed: int):
+        self._key = jr.key(seed)
+
+    def __call__(self):
+        self._key, key = jr.split(self._key)
+        return key
+
+
+@pytest.fixture
+def getkey():
+    """``getkey()`` returns a new key each call; the sequence is the same in every test."""
+    return _KeyGenerator(5678)

@@ -1,0 +1,158 @@
+"""Metrics of SPEC section 7 (online and from signals) and divergence flags."""
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from helpers import scalar_observation, tree_allclose, tree_isfinite
+
+import ptsmc_jax as pj
+
+METRIC_NAMES = (
+    "settling_time",
+    "reaching_time",
+    "ise",
+    "iae",
+    "itae",
+    "control_effort",
+    "chattering",
+    "peak_control",
+)
+
+
+def test_metrics_from_saved_signals_equal_online_metrics():
+    system = pj.paper_example("ptntsmc", "enn")
+    response = pj.simulate(system, pj.PAPER_INITIAL_STATE, t1=0.5, dt=1e-4, save_every=1)
+    offline = pj.metrics_from_signals(
+        response.time,
+        response.tracking_error,
+        response.sliding_variable,
+        response.inputs,
+        tolerance=1e-2,
+    )
+    online = response.metrics
+    # The response carries every signal, and the ENN's weights over time (figures 5 and 6).
+    nodes = system.approximator.amygdala_weights.shape[0]
+    assert response.time.shape == (5001,)
+    assert response.states.shape == (5001, 2)
+    assert response.inputs.shape == response.sliding_variable.shape == (5001,)
+    assert response.approximator.amygdala_weights.shape == (5001, nodes)
+    assert response.approximator.orbitofrontal_weights.shape == (5001, nodes)
+    assert float(response.time[-1]) == pytest.approx(0.5, abs=1e-15)
+    for name in METRIC_NAMES:
+        offline_value, online_value = getattr(offline, name), getattr(online, name)
+        assert tree_allclose(offline_value, online_value, rtol=1e-12, atol=0), name
+    assert np.isfinite(float(online.settling_time)) and float(online.settling_time) < 0.5
+    # Independent of the fold: the trapezoidal ISE and the peak from the saved samples.
+    e = np.asarray(response.tracking_error)
+    assert float(online.ise) == pytest.approx(np.trapezoid(e**2, dx=1e-4), rel=1e-10)
+    assert float(online.peak_control) == pytest.approx(np.max(np.abs(response.inputs)), rel=0)
+
+
+def test_metrics_of_known_signals():
+    # e = exp(-t), u = sin(t) on [0, 2 pi], s = exp(-2t):
+    #   settling of e in band eps: t = ln(1/eps); reaching of s: ln(1/eps)/2
+    #   ISE = (1 - exp(-4 pi))/2, IAE = 1 - exp(-2 pi), ITAE = 1 - (1 + 2 pi) exp(-2 pi)
+    #   effort = int sin^2 = pi, chattering = total variation of sin = 4, peak = 1.
+    n = 62832
+    dt = 2 * np.pi / n
+    time = np.arange(n + 1) * dt
+    tolerance = 1e-2
+    metrics = pj.metrics_from_signals(
+        time, np.exp(-time), np.exp(-2 * time), np.sin(time), tolerance=tolerance
+    )
+    two_pi = 2 * np.pi
+    settling = np.log(1 / tolerance)
+    assert settling <= float(metrics.settling_time) <= settling + dt
+    assert settling / 2 <= float(metrics.reaching_time) <= settling / 2 + dt
+    # Trapezoidal rule: error ~ dt^2/12 * (f'(b) - f'(a)), about 1e-9 here.
+    assert float(metrics.ise) == pytest.approx((1 - np.exp(-2 * two_pi)) / 2, abs=1e-8)
+    assert float(metrics.iae) == pytest.approx(1 - np.exp(-two_pi), abs=1e-8)
+    assert float(metrics.itae) == pytest.approx(1 - (1 + two_pi) * np.exp(-two_pi), abs=1e-8)
+    assert float(metrics.control_effort) == pytest.approx(np.pi, abs=1e-8)
+    assert float(metrics.chattering) == pytest.approx(4.0, abs=1e-8)
+    assert float(metrics.peak_control) == pytest.approx(1.0, abs=1e-9)
+    assert not bool(metrics.diverged)
+
+
+def test_settling_time_edge_cases():
+    time = np.linspace(0.0, 1.0, 1001)
+    inside = pj.metrics_from_signals(time, np.full_like(time, 1e-3), time * 0, time * 0)
+    assert float(inside.settling_time) == 0.0  # never leaves the band: t0
+    outside = pj.metrics_from_signals(time, np.ones_like(time), time * 0, time * 0)
+    assert float(outside.settling_time) == np.inf  # still outside at the end
+    # Leaves the band again after entering it: the last exit counts.
+    e = np.where((time < 0.2) | ((time > 0.6) & (time < 0.7)), 1.0, 0.0)
+    late = pj.metrics_from_signals(time, e, time * 0, time * 0)
+    assert float(late.settling_time) == pytest.approx(0.7, abs=1.5e-3)
+
+
+def _unstable_loop(K):
+    # x2' = 40 x1 + 40 x2 + u: unstable open loop; zero approximator, so the only thing
+    # holding it is a switching gain K far too small for the drift.
+    plant = pj.FunctionPlant(
+        drift_fn=lambda x: 40.0 * x[0] + 40.0 * x[1],
+        gain_fn=lambda x: jnp.ones_like(x[0]),
+        disturbance_fn=lambda t, x: jnp.zeros_like(x[0]),
+    )
+    return pj.ClosedLoop(
+        plant=plant,
+        controller=pj.linear_smc(slope=1.0, rate=0.0, K=K),
+        approximator=pj.ZeroApproximator(),
+        adaptation=pj.GradientAdaptation(rates={}),
+        reference=pj.ConstantReference(0.0),
+    )
+
+
+@pytest.fixture(scope="module")
+def diverging_rollouts():
+    system = _unstable_loop(K=1e-3)
+    x0s = jnp.array([[1.0, 0.0], [0.0, 0.0], [-0.5, 0.2]])
+    run = lambda x0: pj.simulate(system, x0, t1=1.0, dt=1e-3, state_bound=1e6, throw=False)
+    return system, x0s, jax.jit(jax.vmap(run))(x0s)
+
+
+def test_divergence_is_flagged_per_trajectory(diverging_rollouts):
+    _, _, responses = diverging_rollouts
+    diverged = np.asarray(responses.metrics.diverged)
+    # x0 = 0 stays at the equilibrium (u = -K sign(0) = 0); the others blow up.
+    assert diverged.tolist() == [True, False, True]
+    assert np.asarray(responses.successful).tolist() == [False, True, False]
+    exceeded = np.asarray(responses.result == pj.RolloutResult.state_bound_exceeded)
+    assert exceeded.tolist() == [True, False, True]
+    divergence_time = np.asarray(responses.metrics.divergence_time)
+    assert np.all(np.isfinite(divergence_time[[0, 2]])) and np.all(divergence_time[[0, 2]] < 1.0)
+    assert divergence_time[1] == np.inf
+    # Nothing non-finite leaks out: the states are frozen at the last good value.
+    assert tree_isfinite(responses.states)
+    for name in ("ise", "iae", "itae", "control_effort", "chattering", "peak_control"):
+        assert tree_isfinite(getattr(responses.metrics, name)), name
+    assert float(jnp.max(jnp.abs(responses.states))) <= 1e6
+
+
+def test_divergence_raises_with_throw(diverging_rollouts):
+    system, x0s, _ = diverging_rollouts
+    with pytest.raises(eqx.EquinoxRuntimeError, match="exceeded state_bound"):
+        pj.simulate(system, x0s[0], t1=1.0, dt=1e-3, state_bound=1e6, throw=True)
+
+
+def test_nonfinite_state_is_flagged():
+    # z' = z^3 with z0 = 10 and dt = 0.01 overflows to inf within a few Euler steps; with
+    # state_bound near the float64 maximum the non-finite check is what catches it.
+    rollout = jax.jit(
+        lambda z0: pj.integrate(
+            lambda t, z, args: z**3,
+            lambda t, z: scalar_observation(z),
+            z0,
+            t0=0.0,
+            t1=1.0,
+            dt=0.01,
+            state_bound=1e300,
+        )
+    )(jnp.asarray(10.0))
+    assert bool(rollout.result == pj.RolloutResult.nonfinite)
+    assert bool(rollout.metrics.diverged)
+    assert np.isfinite(float(rollout.metrics.divergence_time))
+    assert tree_isfinite(rollout.ys)
+    assert tree_isfinite(rollout.final_state)

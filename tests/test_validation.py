@@ -1,0 +1,171 @@
+"""Bad input raises a ValueError that names the parameter, its value and the allowed range;
+named parameters round-trip through params.json."""
+
+import json
+import re
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import ptsmc_jax as pj
+from ptsmc_jax._params import (
+    get_parameters,
+    load_parameters,
+    parameter_names,
+    save_parameters,
+    with_parameters,
+)
+
+LAW = dict(T=1.0, eta=0.2, alpha=1.0, beta=1.0)
+
+
+def _message(name, value, interval=None) -> str:
+    """The pattern ``name = value is not allowed: name must lie in interval``."""
+    pattern = rf"{re.escape(name)} = {re.escape(repr(value))} is not allowed"
+    if interval is not None:
+        pattern += rf".*{re.escape(interval)}"
+    return pattern
+
+
+@pytest.mark.parametrize(
+    "build, name, value, interval",
+    [
+        (lambda: pj.ptntsmc(eta1=1.5), "eta1", 1.5, "(0, 1)"),
+        (lambda: pj.ptntsmc(eta1=0.0), "eta1", 0.0, "(0, 1)"),
+        (lambda: pj.ptntsmc(eta2=1.0), "eta2", 1.0, "(0, 1)"),
+        (lambda: pj.ptntsmc(eta2=-0.2), "eta2", -0.2, "(0, 1)"),
+        (lambda: pj.ptntsmc(T1=0.0), "T1", 0.0, "(0, inf)"),
+        (lambda: pj.ptntsmc(T2=-1.0), "T2", -1.0, "(0, inf)"),
+        (lambda: pj.ptntsmc(alpha=0.0), "alpha", 0.0, "(0, inf)"),
+        (lambda: pj.ptntsmc(beta=-2.0), "beta", -2.0, "(0, inf)"),
+        (lambda: pj.ptntsmc(h=0.0), "h", 0.0, "(0, inf)"),
+        (lambda: pj.ptntsmc(h=-5.0), "h", -5.0, "(0, inf)"),
+        (lambda: pj.ptntsmc(K=-1.0), "K", -1.0, "[0, inf)"),
+        (lambda: pj.fixed_time_smc(D2=-1.0), "D2", -1.0, "[0, inf)"),
+        (lambda: pj.linear_smc(K=-0.5), "K", -0.5, "[0, inf)"),
+        (lambda: pj.PredefinedTimeSurface(eta1=2.0), "eta1", 2.0, "(0, 1)"),
+        (lambda: pj.PredefinedTimeReachingLaw(T2=0.0), "T2", 0.0, "(0, inf)"),
+        (lambda: pj.predefined_time_law(0.3, **(LAW | {"eta": 1.0})), "eta", 1.0, "(0, 1)"),
+        (lambda: pj.predefined_time_law(0.3, **(LAW | {"eta": 0.0})), "eta", 0.0, "(0, 1)"),
+        (lambda: pj.predefined_time_law(0.3, **(LAW | {"T": 0.0})), "T", 0.0, "(0, inf)"),
+        (lambda: pj.predefined_time_law(0.3, **(LAW | {"alpha": -1.0})), "alpha", -1.0, None),
+        (lambda: pj.predefined_time_law(0.3, **(LAW | {"beta": 0.0})), "beta", 0.0, None),
+        (
+            lambda: pj.predefined_time_settling_time(1.0, **(LAW | {"T": -1.0})),
+            "T",
+            -1.0,
+            "(0, inf)",
+        ),
+        (lambda: pj.SmoothSign(epsilon=0.0), "epsilon", 0.0, "(0, inf)"),
+        (lambda: pj.EmotionalNN.grid((-1, -1), (1, 1), 3, width=0.0), "width", 0.0, None),
+        (lambda: pj.EmotionalNN.grid((-1, -1), (1, 1), 3, width=-1.0), "width", -1.0, None),
+        (lambda: pj.RBFNetwork.grid((-1, -1), (1, 1), 3, width=0.0), "width", 0.0, None),
+    ],
+)
+def test_bad_gain_raises_naming_parameter(build, name, value, interval):
+    with pytest.raises(ValueError, match=_message(name, value, interval)):
+        build()
+
+
+def test_rbf_widths_array_with_a_zero():
+    widths = jnp.array([1.0, 0.0, 0.5])
+    with pytest.raises(ValueError, match=r"widths = .* is not allowed: widths must lie in \(0"):
+        pj.EmotionalNN(
+            amygdala_weights=jnp.zeros(3),
+            orbitofrontal_weights=jnp.zeros(3),
+            centres=jnp.zeros((3, 2)),
+            widths=widths,
+        )
+    with pytest.raises(ValueError, match=r"widths = .* is not allowed"):
+        pj.RBFNetwork(weights=jnp.zeros(3), centres=jnp.zeros((3, 2)), widths=-widths)
+
+
+@pytest.fixture(scope="module")
+def system():
+    return pj.paper_example("ptntsmc", "exact", friction=False)
+
+
+@pytest.mark.parametrize(
+    "options, pattern",
+    [
+        (dict(dt=0.0), r"dt = 0\.0 is not allowed"),
+        (dict(dt=-1e-3), r"dt = -0\.001 is not allowed"),
+        (dict(t1=0.0), r"t1 = 0\.0 is not allowed: t1 must be greater than t0"),
+        (dict(t0=1.0, t1=0.5), r"t1 = 0\.5 is not allowed: t1 must be greater than t0 = 1\.0"),
+        (dict(t1=1.0, dt=0.3), r"dt = 0\.3 is not allowed: .*must be a positive integer"),
+        (dict(t1=0.1, dt=0.03), r"dt = 0\.03 is not allowed"),
+        (dict(t1=0.1, dt=1e-3, tolerance=0.0), r"tolerance = 0\.0 is not allowed"),
+        (dict(t1=0.1, dt=1e-3, state_bound=-1.0), r"state_bound = -1\.0 is not allowed"),
+        (dict(t1=0.1, dt=1e-3, save_every=3), r"save_every = 3 is not allowed"),
+    ],
+)
+def test_bad_rollout_options_raise(system, options, pattern):
+    with pytest.raises(ValueError, match=pattern):
+        pj.simulate(system, pj.PAPER_INITIAL_STATE, **options)
+
+
+@pytest.mark.parametrize(
+    "x0, pattern",
+    [
+        ((0.1, 0.2, 0.3), r"x0 has shape \(3,\); expected shape \(2,\)"),
+        (0.5, r"x0 has shape \(\); expected shape \(2,\)"),
+        (np.zeros((2, 1)), r"x0 has shape \(2, 1\); expected shape \(2,\)"),
+        ((np.nan, 0.0), r"x0 = .*nan.* is not allowed: x0 must be finite"),
+        ((0.0, np.inf), r"x0 = .*inf.* is not allowed: x0 must be finite"),
+    ],
+)
+def test_bad_initial_state_raises(system, x0, pattern):
+    with pytest.raises(ValueError, match=pattern):
+        pj.simulate(system, x0, t1=0.1, dt=1e-3)
+
+
+def test_integrate_rejects_bad_step():
+    field = lambda t, z, args: -z
+    with pytest.raises(ValueError, match=r"dt = 0\.0 is not allowed"):
+        pj.integrate(field, None, jnp.array(1.0), t0=0.0, t1=1.0, dt=0.0)
+    with pytest.raises(ValueError, match=r"t1 = 1\.0 is not allowed"):
+        pj.integrate(field, None, jnp.array(1.0), t0=1.0, t1=1.0, dt=0.1)
+
+
+def test_parameters_round_trip(tmp_path):
+    system = pj.paper_example("ptntsmc", "enn")
+    tuned = with_parameters(system, {"K": 12.5, "eta1": 0.35, "lambda1": 42.0})
+    path = tmp_path / "params.json"
+    save_parameters(path, tuned, note="round trip")
+    content = json.loads(path.read_text())
+    assert content["controller"] == "ptntsmc" and content["note"] == "round trip"
+    controller, parameters = load_parameters(path)
+    assert controller == "ptntsmc"
+    assert set(parameters) == set(parameter_names(system))
+    assert parameters["K"] == 12.5 and parameters["eta1"] == 0.35
+    assert parameters["lambda1"] == 42.0
+    restored = with_parameters(system, parameters)
+    assert {name: float(value) for name, value in get_parameters(restored).items()} == parameters
+    # The values land on the leaves the controller uses.
+    assert float(restored.controller.reaching_law.K) == 12.5
+    assert float(restored.controller.surface.eta1) == 0.35
+    assert float(restored.adaptation.rates["amygdala_weights"]) == 42.0
+    # A flat {name: value} mapping is accepted too.
+    flat = tmp_path / "flat.json"
+    flat.write_text(json.dumps({"K": 3.0}))
+    assert load_parameters(flat) == (None, {"K": 3.0})
+
+
+def test_with_parameters_rejects_bad_values_and_names(tmp_path):
+    system = pj.paper_example("ptntsmc", "enn")
+    with pytest.raises(ValueError, match=_message("eta1", 1.5, "(0, 1)")):
+        with_parameters(system, {"eta1": 1.5})
+    with pytest.raises(ValueError, match=_message("K", -3.0)):
+        with_parameters(system, {"K": -3.0})
+    with pytest.raises(ValueError, match=r"unknown parameter name\(s\) \['gain'\]"):
+        with_parameters(system, {"gain": 1.0})
+    with pytest.raises(ValueError, match=r"unknown parameter name\(s\) \['D2'\]"):
+        with_parameters(system, {"D2": 1.0})  # a fixed-time gain on the PT-NTSMC
+    broken = tmp_path / "broken.json"
+    broken.write_text("{not json")
+    with pytest.raises(ValueError, match=r"broken\.json"):
+        load_parameters(broken)
+    (tmp_path / "strings.json").write_text(json.dumps({"K": "large"}))
+    with pytest.raises(ValueError, match="must map names to numbers"):
+        load_parameters(tmp_path / "strings.json")
