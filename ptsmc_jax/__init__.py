@@ -24,6 +24,8 @@ from ._controller import (
     AbstractController as AbstractController,
     ControlOutput as ControlOutput,
     SlidingModeController as SlidingModeController,
+    TerminalSlidingModeController as TerminalSlidingModeController,
+    finite_time_smc as finite_time_smc,
     fixed_time_smc as fixed_time_smc,
     linear_smc as linear_smc,
     ptntsmc as ptntsmc,
@@ -74,6 +76,12 @@ from ._reference import (
     ReferenceSample as ReferenceSample,
     SinusoidalReference as SinusoidalReference,
 )
+from ._samplers import (
+    AbstractSampler as AbstractSampler,
+    BoxSampler as BoxSampler,
+    GridSampler as GridSampler,
+    LogRadiusSampler as LogRadiusSampler,
+)
 from ._simulate import Response as Response, simulate as simulate
 from ._surface import (
     AbstractSurface as AbstractSurface,
@@ -81,6 +89,12 @@ from ._surface import (
     LinearSurface as LinearSurface,
     PredefinedTimeSurface as PredefinedTimeSurface,
     SurfaceRate as SurfaceRate,
+)
+from ._sweep import (
+    SweepResult as SweepResult,
+    largest_settling_time_by_decade as largest_settling_time_by_decade,
+    load_sweep as load_sweep,
+    sweep as sweep,
 )
 
 __version__ = "0.1.0"

@@ -4,9 +4,10 @@ import abc
 from typing import NamedTuple
 
 import equinox as eqx
+import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike
 
-from ._functions import AbstractSwitching, HardSign
+from ._functions import AbstractSwitching, HardSign, signed_power
 from ._reaching import (
     AbstractReachingLaw,
     ConstantRateReachingLaw,
@@ -14,7 +15,7 @@ from ._reaching import (
     PredefinedTimeReachingLaw,
 )
 from ._surface import AbstractSurface, FixedTimeSurface, LinearSurface, PredefinedTimeSurface
-from ._validation import as_float_array, check_positive
+from ._validation import as_float_array, check_interval, check_positive
 
 
 class ControlOutput(NamedTuple):
@@ -70,6 +71,8 @@ class SlidingModeController(AbstractController):
         input_gain: ArrayLike,
     ) -> ControlOutput:
         """``(u, s)`` of (24)."""
+        reference_acceleration = jnp.asarray(reference_acceleration)
+        fhat, input_gain = jnp.asarray(fhat), jnp.asarray(input_gain)
         s = self.surface(e, edot)
         rate = self.surface.rate_terms(e, edot, self.saturation_bound)
         acceleration = (
@@ -148,4 +151,83 @@ def linear_smc(
         surface=LinearSurface(slope=slope),
         reaching_law=ConstantRateReachingLaw(rate=rate, K=K, switching=switching),
         saturation_bound=1.0,
+    )
+
+
+class TerminalSlidingModeController(AbstractController):
+    """The classical non-singular terminal SMC of Feng, Yu and Man (2002), for tracking:
+
+        s = e + (1/beta) |e'|^(p/q) sign(e'),                       1 < p/q < 2
+        u = (1/g) [ xd'' - fhat - beta (q/p) |e'|^(2 - p/q) sign(e') - r(s) ]
+
+    With ``fhat = f`` and no disturbance, ``e'' = -beta (q/p) |e'|^(2-p/q) sign(e') - r(s)``
+    and ``s' = e' + (p/(q beta)) |e'|^(p/q - 1) e'' = -(p/(q beta)) |e'|^(p/q - 1) r(s)``, so
+    ``s s' <= 0`` and ``s`` reaches 0 in finite time. The exponent ``2 - p/q`` is positive, so
+    the control has no singularity at ``e' = 0`` (the point of the non-singular design); on
+    ``s = 0``, ``e' = -(beta |e|)^(q/p) sign(e)`` and ``e`` reaches 0 at
+    ``|e(0)|^(1 - q/p) / (beta^(q/p) (1 - q/p))``, a time that grows without bound with the
+    initial error (finite-time, not fixed- or predefined-time). ``r`` is a reaching law
+    (``k s + K sign(s)`` in `finite_time_smc`). ``p`` and ``q`` are the textbook's odd
+    integers; only the ratio matters here because the powers are taken as signed powers.
+
+    Reference: Y. Feng, X. Yu, Z. Man, "Non-singular terminal sliding mode control of rigid
+    manipulators", Automatica 38 (2002) 2159-2167.
+    """
+
+    beta: Array = eqx.field(converter=as_float_array, default=10.0)
+    p: Array = eqx.field(converter=as_float_array, default=5.0)
+    q: Array = eqx.field(converter=as_float_array, default=3.0)
+    reaching_law: AbstractReachingLaw = eqx.field(default_factory=ConstantRateReachingLaw)
+
+    def __check_init__(self):
+        check_positive("beta", self.beta)
+        check_positive("p", self.p)
+        check_positive("q", self.q)
+        check_interval("p/q", self.p / self.q, lower=1.0, upper=2.0)
+
+    def sliding_variable(self, e: ArrayLike, edot: ArrayLike) -> Array:
+        """``s = e + (1/beta) |e'|^(p/q) sign(e')``."""
+        return jnp.asarray(e) + signed_power(edot, self.p / self.q) / self.beta
+
+    def __call__(
+        self,
+        e: ArrayLike,
+        edot: ArrayLike,
+        reference_acceleration: ArrayLike,
+        fhat: ArrayLike,
+        input_gain: ArrayLike,
+    ) -> ControlOutput:
+        """``(u, s)`` of the non-singular terminal SMC."""
+        reference_acceleration, fhat = jnp.asarray(reference_acceleration), jnp.asarray(fhat)
+        s = self.sliding_variable(e, edot)
+        ratio = self.p / self.q
+        equivalent = self.beta * signed_power(edot, 2 - ratio) / ratio
+        acceleration = reference_acceleration - fhat - equivalent - self.reaching_law(s)
+        return ControlOutput(control=acceleration / input_gain, sliding=s)
+
+
+def finite_time_smc(
+    *,
+    beta: ArrayLike = 10.0,
+    p: ArrayLike = 5.0,
+    q: ArrayLike = 3.0,
+    rate: ArrayLike = 10.0,
+    K: ArrayLike = 30.0,
+    switching: AbstractSwitching | None = None,
+) -> TerminalSlidingModeController:
+    """A finite-time reference: the non-singular terminal SMC (Feng, Yu, Man 2002).
+
+    ``s = e + (1/beta) |e'|^(p/q) sign(e')`` with reaching law ``rate * s + K sign(s)``; see
+    `TerminalSlidingModeController`. Defaults (docs/sweeps.md): ``p/q = 5/3``, the textbook
+    choice in the middle of (1, 2); ``beta = 10`` puts the sliding-phase settling time of the
+    paper's initial error ``e(0) = pi/6`` at about 0.5 s, comparable to ``T1 = 0.5`` of the
+    PT-NTSMC; ``K = 30`` and ``rate = 10`` as in `linear_smc` (``K`` above the friction bound
+    ``1/I = 22.2`` of the arm).
+    """
+    switching = HardSign() if switching is None else switching
+    return TerminalSlidingModeController(
+        beta=beta,
+        p=p,
+        q=q,
+        reaching_law=ConstantRateReachingLaw(rate=rate, K=K, switching=switching),
     )

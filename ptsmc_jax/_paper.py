@@ -13,14 +13,20 @@ from ._approximator import (
     ZeroApproximator,
 )
 from ._closed_loop import ClosedLoop
-from ._controller import AbstractController, fixed_time_smc, linear_smc, ptntsmc
+from ._controller import (
+    AbstractController,
+    finite_time_smc,
+    fixed_time_smc,
+    linear_smc,
+    ptntsmc,
+)
 from ._friction import NoFriction, StribeckFriction
 from ._plant import SingleJointArm
 from ._reference import SinusoidalReference
 
-ControllerName = Literal["ptntsmc", "fixed_time", "linear"]
+ControllerName = Literal["ptntsmc", "fixed_time", "finite_time", "linear"]
 ApproximatorName = Literal["enn", "rbf", "exact", "none"]
-CONTROLLERS: tuple[str, ...] = ("ptntsmc", "fixed_time", "linear")
+CONTROLLERS: tuple[str, ...] = ("ptntsmc", "fixed_time", "finite_time", "linear")
 APPROXIMATORS: tuple[str, ...] = ("enn", "rbf", "exact", "none")
 
 #: The paper's initial state ``x(0) = (pi/6, 0)``.
@@ -52,6 +58,8 @@ def default_controller(name: str) -> AbstractController:
         return ptntsmc()
     if name == "fixed_time":
         return fixed_time_smc()
+    if name == "finite_time":
+        return finite_time_smc()
     if name == "linear":
         return linear_smc()
     raise ValueError(f"controller = {name!r} is not allowed: use one of {CONTROLLERS}")
@@ -65,7 +73,8 @@ def paper_example(
 ) -> ClosedLoop:
     """The closed loop of section IV: arm (47), friction (48)-(49), ``xd = sin(pi t / 3)``.
 
-    ``controller`` is ``"ptntsmc"`` (24), ``"fixed_time"`` (50)-(51) or ``"linear"``;
+    ``controller`` is ``"ptntsmc"`` (24), ``"fixed_time"`` (50)-(51), ``"finite_time"``
+    (non-singular terminal SMC) or ``"linear"``;
     ``approximator`` is ``"enn"`` (12)-(18), ``"rbf"``, ``"exact"`` (``fhat = f``) or
     ``"none"`` (``fhat = 0``). ``friction=False`` removes the disturbance.
     """

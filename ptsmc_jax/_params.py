@@ -12,13 +12,13 @@ from pathlib import Path
 from typing import Any
 
 import equinox as eqx
-import jax
 import jax.numpy as jnp
+from jax.core import Tracer
 from jaxtyping import Array, ArrayLike
 
 from ._adaptation import enn_adaptation
 from ._closed_loop import ClosedLoop
-from ._controller import fixed_time_smc, linear_smc, ptntsmc
+from ._controller import finite_time_smc, fixed_time_smc, linear_smc, ptntsmc
 from ._surface import FixedTimeSurface, LinearSurface, PredefinedTimeSurface
 
 Accessor = Callable[[ClosedLoop], Array]
@@ -64,6 +64,16 @@ CONTROLLER_PARAMETERS: dict[str, tuple[Callable[..., Any], dict[str, Accessor]]]
         linear_smc,
         {
             "slope": _controller_attr("surface", "slope"),
+            "rate": _controller_attr("reaching_law", "rate"),
+            "K": _controller_attr("reaching_law", "K"),
+        },
+    ),
+    "finite_time": (
+        finite_time_smc,
+        {
+            "beta": _controller_attr("beta"),
+            "p": _controller_attr("p"),
+            "q": _controller_attr("q"),
             "rate": _controller_attr("reaching_law", "rate"),
             "K": _controller_attr("reaching_law", "K"),
         },
@@ -119,7 +129,7 @@ def get_parameters(system: ClosedLoop) -> dict[str, Array]:
 
 
 def _is_concrete(value: Any) -> bool:
-    return not isinstance(value, jax.core.Tracer)
+    return not isinstance(value, Tracer)
 
 
 def with_parameters(system: ClosedLoop, parameters: Mapping[str, ArrayLike]) -> ClosedLoop:
@@ -141,7 +151,7 @@ def with_parameters(system: ClosedLoop, parameters: Mapping[str, ArrayLike]) -> 
         factory(**{name: merged[name] for name in controller_accessors})
         rates = {name: merged[name] for name in ADAPTATION_PARAMETERS if name in merged}
         if rates:
-            enn_adaptation(**rates)
+            enn_adaptation(**rates)  # pyright: ignore[reportArgumentType]
     names = list(parameters)
     if not names:
         return system

@@ -8,3 +8,9 @@ from ._response import (
     tracking_plot as tracking_plot,
     weights_plot as weights_plot,
 )
+from ._sweep import (
+    save_sweep_figures as save_sweep_figures,
+    settling_time_histogram as settling_time_histogram,
+    settling_time_plot as settling_time_plot,
+    sliding_phase_settling_plot as sliding_phase_settling_plot,
+)

@@ -1,0 +1,233 @@
+"""Initial-state samplers for Monte-Carlo sweeps: box, log-radius and grid.
+
+Every sampler maps the index ``i`` of an initial state to a point, and nothing else: sample
+``i`` is drawn from its own key ``fold_in(key(seed), i)`` (threefry, integer arithmetic), and
+the uniform bits are turned into numbers with NumPy in float64 on the host. So the points are
+the same whatever the chunk size, the number of devices or processes, or the order in which
+chunks are computed, which is what makes an interrupted sweep resumable (docs/sweeps.md).
+"""
+
+import abc
+import math
+from typing import ClassVar, Literal
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ._validation import check_positive
+
+Coordinates = Literal["state", "error"]
+
+# 2^-53: turns 53 random bits into a float64 in [0, 1) exactly (NumPy's own construction).
+_TWO_TO_MINUS_53 = 1.0 / 9007199254740992.0
+
+
+@jax.jit
+def _bits(key_data: jax.Array, high: jax.Array, low: jax.Array) -> jax.Array:
+    key = jax.random.wrap_key_data(key_data, impl="threefry2x32")
+
+    def one(high, low):
+        subkey = jax.random.fold_in(jax.random.fold_in(key, high), low)
+        return jax.random.bits(subkey, (4,), dtype=jnp.uint32)
+
+    return jax.vmap(one)(high, low)
+
+
+def uniform_samples(seed: int, indices: np.ndarray) -> np.ndarray:
+    """Two float64 uniforms in ``[0, 1)`` per index, shape ``(len(indices), 2)``.
+
+    Sample ``i`` depends only on ``(seed, i)``: it comes from the key ``fold_in(key(seed), i)``
+    (the index is folded in as two 31-bit halves, so any non-negative ``int64`` index works,
+    with or without ``jax_enable_x64``).
+    """
+    indices = np.asarray(indices, dtype=np.int64)
+    high = (indices >> 31).astype(np.uint32)
+    low = (indices & 0x7FFFFFFF).astype(np.uint32)
+    key_data = jax.random.key_data(jax.random.key(int(seed), impl="threefry2x32"))
+    bits = np.asarray(_bits(key_data, high, low), dtype=np.uint64)
+    high_bits, low_bits = bits[:, 0::2] >> np.uint64(5), bits[:, 1::2] >> np.uint64(6)
+    return (high_bits * np.uint64(67108864) + low_bits).astype(np.float64) * _TWO_TO_MINUS_53
+
+
+def _check_range(name: str, bounds: tuple[float, float]) -> None:
+    if len(bounds) != 2 or not all(math.isfinite(float(b)) for b in bounds):
+        raise ValueError(f"{name} = {bounds!r} is not allowed: give two finite numbers A B")
+    if not float(bounds[0]) < float(bounds[1]):
+        raise ValueError(f"{name} = {tuple(bounds)!r} is not allowed: it needs A < B")
+
+
+class AbstractSampler(eqx.Module):
+    """Maps state indices to initial points, deterministically from a seed.
+
+    ``coordinates`` says what the two columns are: ``"state"`` (the plant state
+    ``(x1(0), x2(0))``) or ``"error"`` (the tracking error ``(e(0), e'(0))`` of (6)); the sweep
+    converts one into the other with the reference at ``t0``: ``x = xd(t0) + e``,
+    ``x2 = xd'(t0) + e'``.
+    """
+
+    coordinates: eqx.AbstractClassVar[Coordinates]
+
+    @abc.abstractmethod
+    def sample(self, seed: int, indices: np.ndarray, n: int) -> np.ndarray:
+        """The points of the given indices (of ``n`` in all), shape ``(len(indices), 2)``."""
+
+    def check_size(self, n: int) -> None:
+        """Raise ``ValueError`` if the sampler cannot draw ``n`` points."""
+        if isinstance(n, bool) or int(n) != n or n < 1:
+            raise ValueError(f"N = {n!r} is not allowed: the number of states must be >= 1")
+
+    def describe(self) -> dict:
+        """The sampler as JSON-friendly data (saved in meta.json)."""
+        fields = {name: getattr(self, name) for name in self.__dataclass_fields__}
+        return {"sampler": self.name(), "coordinates": self.coordinates, **fields}
+
+    @classmethod
+    def name(cls) -> str:
+        """The sampler's name on the command line."""
+        return _NAMES[cls]
+
+
+class BoxSampler(AbstractSampler):
+    """Plant states ``(x1(0), x2(0))`` uniform in the box ``x1_range x x2_range``.
+
+    Default box: the region ``[-1.5, 1.5] x [-3, 3]`` covered by the default ENN's centres
+    (``ENN_BOX`` of the paper example), where the network can learn ``f``.
+    """
+
+    x1_range: tuple[float, float] = (-1.5, 1.5)
+    x2_range: tuple[float, float] = (-3.0, 3.0)
+    coordinates: ClassVar[Coordinates] = "state"
+
+    def __check_init__(self):
+        _check_range("x1_range", self.x1_range)
+        _check_range("x2_range", self.x2_range)
+
+    def sample(self, seed: int, indices: np.ndarray, n: int) -> np.ndarray:
+        """``lower + (upper - lower) * U`` per axis."""
+        u = uniform_samples(seed, indices)
+        lower = np.array([self.x1_range[0], self.x2_range[0]], dtype=np.float64)
+        upper = np.array([self.x1_range[1], self.x2_range[1]], dtype=np.float64)
+        return lower + (upper - lower) * u
+
+
+class LogRadiusSampler(AbstractSampler):
+    """Tracking errors ``(e(0), e'(0)) = r (cos theta, sin theta)``, ``log r`` and ``theta``
+    uniform: ``r`` log-uniform in ``[radius_min, radius_max)``, ``theta`` uniform in
+    ``[0, 2 pi)``. Every decade of ``|(e(0), e'(0))|`` gets the same share of the states,
+    so six or more decades are covered evenly.
+    """
+
+    radius_min: float = 1e-3
+    radius_max: float = 1e3
+    coordinates: ClassVar[Coordinates] = "error"
+
+    def __check_init__(self):
+        check_positive("radius-min", self.radius_min)
+        check_positive("radius-max", self.radius_max)
+        if not float(self.radius_min) < float(self.radius_max):
+            raise ValueError(
+                f"radius-min = {self.radius_min!r} and radius-max = {self.radius_max!r} are "
+                "not allowed: radius-min must be smaller than radius-max"
+            )
+
+    def sample(self, seed: int, indices: np.ndarray, n: int) -> np.ndarray:
+        """``r = radius_min (radius_max / radius_min)^U1``, ``theta = 2 pi U2``."""
+        u = uniform_samples(seed, indices)
+        log_min, log_max = math.log(self.radius_min), math.log(self.radius_max)
+        radius = np.exp(log_min + (log_max - log_min) * u[:, 0])
+        angle = 2.0 * np.pi * u[:, 1]
+        return np.stack([radius * np.cos(angle), radius * np.sin(angle)], axis=-1)
+
+
+class GridSampler(AbstractSampler):
+    """Plant states on the regular ``m x m`` grid over ``x1_range x x2_range`` (``N = m^2``),
+    both ends included, ordered row by row (``x1`` slowest). The seed is not used.
+    """
+
+    x1_range: tuple[float, float] = (-1.5, 1.5)
+    x2_range: tuple[float, float] = (-3.0, 3.0)
+    coordinates: ClassVar[Coordinates] = "state"
+
+    def __check_init__(self):
+        _check_range("x1_range", self.x1_range)
+        _check_range("x2_range", self.x2_range)
+
+    def check_size(self, n: int) -> None:
+        """``N`` must be a perfect square ``m^2``."""
+        super().check_size(n)
+        side = math.isqrt(n)
+        if side * side != n:
+            raise ValueError(
+                f"N = {n} is not allowed with the grid sampler: N must be a perfect square "
+                f"m^2 (m points per axis), e.g. {side * side} or {(side + 1) ** 2}"
+            )
+
+    def sample(self, seed: int, indices: np.ndarray, n: int) -> np.ndarray:
+        """Point ``i`` is ``(x1[i // m], x2[i % m])`` of two ``linspace`` axes."""
+        self.check_size(n)
+        side = math.isqrt(n)
+        indices = np.asarray(indices, dtype=np.int64)
+        axis = lambda bounds, j: (
+            bounds[0] + (bounds[1] - bounds[0]) * j / (side - 1) if side > 1 else bounds[0]
+        )
+        rows, columns = indices // side, indices % side
+        return np.stack(
+            [
+                np.broadcast_to(axis(self.x1_range, rows.astype(np.float64)), indices.shape),
+                np.broadcast_to(axis(self.x2_range, columns.astype(np.float64)), indices.shape),
+            ],
+            axis=-1,
+        ).astype(np.float64)
+
+
+_NAMES: dict[type, str] = {BoxSampler: "box", LogRadiusSampler: "log-radius", GridSampler: "grid"}
+#: Command-line name -> sampler class.
+SAMPLERS: dict[str, type[AbstractSampler]] = {name: cls for cls, name in _NAMES.items()}
+
+
+def make_sampler(
+    name: str,
+    *,
+    x1_range: tuple[float, float] | None = None,
+    x2_range: tuple[float, float] | None = None,
+    radius_min: float | None = None,
+    radius_max: float | None = None,
+) -> AbstractSampler:
+    """The sampler called ``name`` (``box``, ``log-radius``, ``grid``) with the given options.
+
+    Options that do not apply to the sampler raise ``ValueError`` rather than being ignored.
+    """
+    if name not in SAMPLERS:
+        raise ValueError(f"sampler = {name!r} is not allowed: use one of {sorted(SAMPLERS)}")
+    given = {
+        "x1_range": x1_range,
+        "x2_range": x2_range,
+        "radius_min": radius_min,
+        "radius_max": radius_max,
+    }
+    own = ("radius_min", "radius_max") if name == "log-radius" else ("x1_range", "x2_range")
+    stray = ["--" + key.replace("_", "-") for key, v in given.items() if v is not None]
+    stray = [flag for flag in stray if flag[2:].replace("-", "_") not in own]
+    if stray:
+        allowed = " and ".join("--" + key.replace("_", "-") for key in own)
+        raise ValueError(
+            f"{' and '.join(stray)} cannot be used with the {name} sampler (it takes {allowed})"
+        )
+    if name == "log-radius":
+        radii = {"radius_min": radius_min, "radius_max": radius_max}
+        return LogRadiusSampler(**{k: float(v) for k, v in radii.items() if v is not None})
+    ranges = {"x1_range": x1_range, "x2_range": x2_range}
+    options = {k: (float(v[0]), float(v[1])) for k, v in ranges.items() if v is not None}
+    return BoxSampler(**options) if name == "box" else GridSampler(**options)
+
+
+__all__ = [
+    "AbstractSampler",
+    "BoxSampler",
+    "GridSampler",
+    "LogRadiusSampler",
+    "make_sampler",
+    "uniform_samples",
+]

@@ -1,0 +1,717 @@
+"""Monte-Carlo settling-time sweeps: many initial states, one closed loop, bounded memory.
+
+The batch is ``jax.vmap`` of exactly the rollout `simulate` runs (`integrate` over the
+`ClosedLoop`'s ``vector_field`` and ``observe`` with ``save_every=None``), so memory per state
+does not grow with the horizon and every metric of SPEC section 7 is accumulated online. The
+states are processed in chunks of a fixed size, which bounds memory for any ``N``; each chunk
+is sharded over all visible devices (``NamedSharding`` over a 1-D mesh, the chunk padded to a
+multiple of the device count), so the same code runs on one CPU, several GPUs or several hosts
+through ``jax.distributed``. With an output folder every finished chunk is written atomically
+to ``DIR/chunks/``; a sweep restarted with the same folder and configuration skips the chunks
+it finds and gives results identical to an uninterrupted run (docs/sweeps.md).
+"""
+
+import dataclasses
+import hashlib
+import json
+import math
+import os
+import platform
+import re
+import sys
+import tempfile
+import time
+from collections.abc import Mapping, Sequence
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+import diffrax
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+from ._closed_loop import ClosedLoop
+from ._integrate import RolloutResult, integrate, step_count
+from ._params import controller_name, get_parameters
+from ._reaching import PredefinedTimeReachingLaw
+from ._samplers import AbstractSampler, BoxSampler
+from ._surface import PredefinedTimeSurface
+from ._validation import check_positive
+
+#: The columns of ``results.csv``, in order (docs/sweeps.md describes each).
+CSV_COLUMNS: tuple[str, ...] = (
+    "x1_0",
+    "x2_0",
+    "e0",
+    "edot0",
+    "settling_time",
+    "reaching_time",
+    "ise",
+    "peak_u",
+    "chattering",
+    "diverged",
+)
+_METRICS = ("settling_time", "reaching_time", "ise", "peak_u", "chattering", "divergence_time")
+_FORMAT_VERSION = 1
+
+
+def _result_names() -> dict[int, str]:
+    return {int(item._value): name for name, item in RolloutResult._name_to_item.items()}
+
+
+@dataclasses.dataclass(frozen=True)
+class SweepResult:
+    """What `sweep` returns: per-state initial conditions, metrics and result codes.
+
+    Arrays have one entry per initial state, in index order. ``initial_states`` holds
+    ``(x1(0), x2(0))``, ``initial_errors`` ``(e(0), e'(0))`` (6). ``settling_time`` and
+    ``reaching_time`` follow SPEC section 7 (resolution one step, ``inf`` if not settled within
+    the horizon, and ``inf`` for a diverged state); ``ise`` is the integral of ``e^2``,
+    ``peak_u`` is ``max |u|``, ``chattering`` the total variation of ``u``, all accumulated up
+    to the divergence time where a state diverged. ``result`` holds `RolloutResult` codes
+    (``result_names`` maps them to names, ``diverged`` is ``result != successful``).
+    ``meta`` is the content of meta.json.
+    """
+
+    initial_states: np.ndarray
+    initial_errors: np.ndarray
+    settling_time: np.ndarray
+    reaching_time: np.ndarray
+    ise: np.ndarray
+    peak_u: np.ndarray
+    chattering: np.ndarray
+    divergence_time: np.ndarray
+    result: np.ndarray
+    meta: dict[str, Any]
+
+    @property
+    def diverged(self) -> np.ndarray:
+        """``True`` where the rollout diverged (state non-finite, out of bounds, solver error)."""
+        return self.result != int(RolloutResult.successful._value)
+
+    @property
+    def initial_error_norm(self) -> np.ndarray:
+        """``|(e(0), e'(0))|``, the size of the initial tracking error."""
+        return np.hypot(self.initial_errors[:, 0], self.initial_errors[:, 1])
+
+    @property
+    def predefined_bound(self) -> float | None:
+        """``T1 + T2`` of a PT-NTSMC (SPEC section 4); ``None`` for other controllers."""
+        return self.meta.get("predefined_bound")
+
+    @property
+    def result_names(self) -> np.ndarray:
+        """The `RolloutResult` name of each state (``"successful"``, ``"nonfinite"``, ...)."""
+        names = _result_names()
+        return np.array([names[int(code)] for code in self.result])
+
+    def columns(self) -> dict[str, np.ndarray]:
+        """The columns of ``results.csv`` (`CSV_COLUMNS`) as a dict of arrays."""
+        return {
+            "x1_0": self.initial_states[:, 0],
+            "x2_0": self.initial_states[:, 1],
+            "e0": self.initial_errors[:, 0],
+            "edot0": self.initial_errors[:, 1],
+            "settling_time": self.settling_time,
+            "reaching_time": self.reaching_time,
+            "ise": self.ise,
+            "peak_u": self.peak_u,
+            "chattering": self.chattering,
+            "diverged": self.diverged,
+        }
+
+    def __len__(self) -> int:
+        return int(self.result.shape[0])
+
+
+# --------------------------------------------------------------------------- the batched rollout
+
+
+def _rollout_metrics(system: ClosedLoop, x0: jax.Array, options: "_Options") -> dict:
+    """The metrics of one closed-loop rollout: `simulate`'s rollout with ``save_every=None``."""
+    rollout = integrate(
+        system.vector_field,
+        system.observe,
+        system.initial_state(x0),
+        t0=options.t0,
+        t1=options.t1,
+        dt=options.dt,
+        solver=options.solver,
+        save_every=None,
+        tolerance=options.tolerance,
+        sliding_tolerance=options.sliding_tolerance,
+        state_bound=options.state_bound,
+    )
+    metrics = rollout.metrics
+    diverged = rollout.result != RolloutResult.successful
+    never = jnp.asarray(jnp.inf, metrics.settling_time.dtype)
+    return {
+        # A state that diverged has not settled, whatever its error did before.
+        "settling_time": jnp.where(diverged, never, metrics.settling_time),
+        "reaching_time": jnp.where(diverged, never, metrics.reaching_time),
+        "ise": metrics.ise,
+        "peak_u": metrics.peak_control,
+        "chattering": metrics.chattering,
+        "divergence_time": metrics.divergence_time,
+        "result": rollout.result._value.astype(jnp.int8),
+    }
+
+
+@dataclasses.dataclass(frozen=True)
+class _Options:
+    t0: float
+    t1: float
+    dt: float
+    solver: diffrax.AbstractSolver
+    tolerance: float
+    sliding_tolerance: float | None
+    state_bound: float
+
+
+def _cast(tree, dtype):
+    def cast(leaf):
+        if eqx.is_array(leaf) and jnp.issubdtype(leaf.dtype, jnp.floating):
+            return leaf.astype(dtype)
+        return leaf
+
+    return jax.tree.map(cast, tree)
+
+
+def _global_array(host: np.ndarray, sharding: NamedSharding) -> jax.Array:
+    """A (possibly multi-process) global array from the same host data on every process."""
+    return jax.make_array_from_callback(host.shape, sharding, lambda index: host[index])
+
+
+def _to_host(tree) -> dict[str, np.ndarray]:
+    if jax.process_count() > 1:
+        from jax.experimental import multihost_utils
+
+        tree = multihost_utils.process_allgather(tree, tiled=True)
+    return {name: np.asarray(value) for name, value in tree.items()}
+
+
+#: Compiled batch rollouts, keyed by everything that shapes the computation (see _cache_key).
+_COMPILED: dict[Any, Any] = {}
+
+
+def _cache_key(dynamic, static, options, dtype, padded_size, devices) -> Any:
+    static_leaves, static_treedef = jax.tree.flatten(static)
+    dynamic_leaves, dynamic_treedef = jax.tree.flatten(dynamic)
+    key = (
+        static_treedef,
+        tuple(static_leaves),
+        dynamic_treedef,
+        tuple((leaf.shape, str(leaf.dtype)) for leaf in dynamic_leaves),
+        options,
+        str(dtype),
+        padded_size,
+        tuple((device.platform, device.id, device.process_index) for device in devices),
+    )
+    try:
+        hash(key)
+    except TypeError:  # an unhashable static field: compile every time
+        return None
+    return key
+
+
+class _BatchRunner:
+    """One compiled, sharded ``vmap`` of the rollout over a padded chunk of initial states.
+
+    The gains are arguments, not constants, so a new system of the same structure (another
+    gain, another controller instance) reuses the compiled executable.
+    """
+
+    def __init__(self, system, options, dtype, padded_size, devices):
+        self.mesh = Mesh(np.asarray(devices), ("batch",))
+        self.batch = NamedSharding(self.mesh, PartitionSpec("batch"))
+        self.replicated = NamedSharding(self.mesh, PartitionSpec())
+        self.dtype = dtype
+        dynamic, static = eqx.partition(_cast(system, dtype), eqx.is_array)
+        host_leaves = jax.tree.map(np.asarray, dynamic)
+        self.dynamic = jax.tree.map(lambda x: _global_array(x, self.replicated), host_leaves)
+        key = _cache_key(dynamic, static, options, dtype, padded_size, devices)
+        self.compile_time = 0.0
+        if key is not None and key in _COMPILED:
+            self.compiled = _COMPILED[key]
+            return
+
+        def run(dynamic, x0):
+            closed_loop = eqx.combine(dynamic, static)
+            return jax.vmap(lambda x: _rollout_metrics(closed_loop, x, options))(x0)
+
+        abstract_x0 = jax.ShapeDtypeStruct((padded_size, 2), dtype, sharding=self.batch)
+        start = time.perf_counter()
+        self.compiled = (
+            jax.jit(run, in_shardings=(self.replicated, self.batch), out_shardings=self.batch)
+            .lower(self.dynamic, abstract_x0)
+            .compile()
+        )
+        self.compile_time = time.perf_counter() - start
+        if key is not None:
+            _COMPILED[key] = self.compiled
+
+    def __call__(self, x0: np.ndarray) -> dict[str, np.ndarray]:
+        states = _global_array(np.ascontiguousarray(x0, dtype=self.dtype), self.batch)
+        return _to_host(self.compiled(self.dynamic, states))
+
+
+# ------------------------------------------------------------------------- files and resumption
+
+
+def _atomic_write(path: Path, write) -> None:
+    """Write through ``write(file)`` to a temporary file beside ``path``, then rename it."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(handle, "wb") as file:
+            write(file)
+            file.flush()
+            os.fsync(file.fileno())
+        os.replace(temporary, path)
+    except BaseException:
+        Path(temporary).unlink(missing_ok=True)
+        raise
+
+
+def _write_chunk(path: Path, arrays: Mapping[str, np.ndarray]) -> None:
+    _atomic_write(path, lambda file: np.savez(file, **arrays))  # pyright: ignore[reportArgumentType]
+
+
+def _read_chunk(path: Path, start: int, stop: int) -> dict[str, np.ndarray] | None:
+    """A finished chunk, or ``None`` if the file is missing or does not hold that chunk."""
+    try:
+        with np.load(path) as data:
+            arrays = {name: data[name] for name in data.files}
+    except (OSError, ValueError, EOFError):
+        return None
+    bounds = arrays.get("bounds")
+    if bounds is None or tuple(int(b) for b in bounds) != (start, stop):
+        return None
+    return arrays
+
+
+def _system_fingerprint(system: ClosedLoop) -> str:
+    leaves, treedef = jax.tree.flatten(system)
+    digest = hashlib.sha256(re.sub(r" at 0x[0-9a-fA-F]+", "", str(treedef)).encode())
+    for leaf in leaves:
+        array = np.asarray(leaf)
+        digest.update(str((array.dtype, array.shape)).encode())
+        digest.update(array.tobytes())
+    return digest.hexdigest()
+
+
+def _jsonable(value: Any) -> Any:
+    if isinstance(value, Mapping):
+        return {str(key): _jsonable(item) for key, item in value.items()}
+    if isinstance(value, list | tuple):
+        return [_jsonable(item) for item in value]
+    if isinstance(value, np.ndarray | jax.Array) or np.isscalar(value):
+        array = np.asarray(value)
+        if array.ndim:
+            return [_jsonable(item) for item in array.tolist()]
+        item = array.item()
+        if isinstance(item, float) and not math.isfinite(item):
+            return str(item)
+        return item
+    if value is None or isinstance(value, str | bool | int):
+        return value
+    return repr(value)
+
+
+def _versions() -> dict[str, str]:
+    versions = {"python": platform.python_version()}
+    for package in ("ptsmc_jax", "jax", "jaxlib", "equinox", "diffrax", "numpy"):
+        try:
+            versions[package] = metadata.version(package)
+        except metadata.PackageNotFoundError:
+            versions[package] = "not installed"
+    return versions
+
+
+def predefined_bound(system: ClosedLoop) -> float | None:
+    """``T1 + T2``, the predefined bound on the ideal settling time (SPEC section 4).
+
+    ``None`` unless the controller is a PT-NTSMC (surface (7) and reaching law (25)).
+    """
+    surface = getattr(system.controller, "surface", None)
+    reaching_law = getattr(system.controller, "reaching_law", None)
+    if isinstance(surface, PredefinedTimeSurface) and isinstance(
+        reaching_law, PredefinedTimeReachingLaw
+    ):
+        return float(surface.T1) + float(reaching_law.T2)
+    return None
+
+
+def _describe_system(system: ClosedLoop) -> dict[str, Any]:
+    description: dict[str, Any] = {
+        "controller_class": type(system.controller).__name__,
+        "approximator_class": type(system.approximator).__name__,
+        "plant_class": type(system.plant).__name__,
+        "friction_class": type(getattr(system.plant, "friction", None)).__name__,
+        "reference_class": type(system.reference).__name__,
+        "approximator_input": system.approximator_input,
+    }
+    try:
+        description["controller"] = controller_name(system)
+        description["parameters"] = {
+            name: float(value) for name, value in get_parameters(system).items()
+        }
+    except ValueError:
+        description["controller"] = None
+    return description
+
+
+# ------------------------------------------------------------------------------------ the sweep
+
+
+def sweep(
+    system: ClosedLoop,
+    sampler: AbstractSampler | None = None,
+    *,
+    n: int,
+    seed: int = 0,
+    t0: float = 0.0,
+    t1: float = 2.0,
+    dt: float = 1e-3,
+    solver: diffrax.AbstractSolver | None = None,
+    tolerance: float = 1e-2,
+    sliding_tolerance: float | None = None,
+    state_bound: float = 1e8,
+    dtype: Any = None,
+    chunk_size: int = 4096,
+    out: str | Path | None = None,
+    devices: Sequence[Any] | None = None,
+    progress: bool = True,
+    config: Mapping[str, Any] | None = None,
+) -> SweepResult:
+    """Simulate ``system`` from ``n`` initial states and return their metrics (SPEC section 7).
+
+    The states come from ``sampler`` (a `BoxSampler` of plant states by default; see
+    `LogRadiusSampler`, `GridSampler`) and are fixed by ``seed`` and their index alone.
+    Each is rolled out exactly as ``simulate(system, x0, t0=t0, t1=t1, dt=dt, solver=solver,
+    tolerance=..., sliding_tolerance=..., state_bound=..., save_every=None, throw=False)`` would:
+    plant (5), controller (24) (or another registered one), adaptive laws (34)-(37), with the
+    metrics accumulated online, in ``dtype`` (default: the default float type; ``float32``
+    casts the system's gains and the states).
+
+    ``chunk_size`` states are computed at once (memory is bounded for any ``n``), sharded over
+    ``devices`` (default: all devices of all processes). With ``out``, each finished chunk is
+    written atomically to ``out/chunks/`` and, at the end, ``out/results.csv``,
+    ``out/results.npz`` and ``out/meta.json``; a sweep restarted with the same ``out`` and
+    configuration continues from the chunks it finds (a different configuration raises
+    ``ValueError``). ``config`` is extra JSON-able data recorded in meta.json (e.g. the
+    command line). ``progress`` shows a tqdm bar with trajectories per second and ETA.
+    """
+    wall_start = time.perf_counter()
+    sampler = BoxSampler() if sampler is None else sampler
+    sampler.check_size(n)
+    n = int(n)
+    if isinstance(chunk_size, bool) or int(chunk_size) != chunk_size or chunk_size < 1:
+        raise ValueError(f"chunk_size = {chunk_size!r} is not allowed: it must be an integer >= 1")
+    chunk_size = min(int(chunk_size), n)
+    if isinstance(seed, bool) or int(seed) != seed or seed < 0:
+        raise ValueError(f"seed = {seed!r} is not allowed: it must be an integer >= 0")
+    num_steps = step_count(t0, t1, dt)
+    check_positive("tolerance", tolerance)
+    if sliding_tolerance is not None:
+        check_positive("sliding_tolerance", sliding_tolerance)
+    check_positive("state_bound", state_bound)
+    dtype = jnp.dtype(jnp.result_type(float) if dtype is None else dtype)
+    if not jnp.issubdtype(dtype, jnp.floating):
+        raise ValueError(f"dtype = {dtype} is not allowed: use a floating dtype")
+    if dtype.itemsize > jnp.dtype(jnp.result_type(float)).itemsize:
+        raise ValueError(
+            f"dtype = {dtype} needs 64-bit JAX: set jax.config.update('jax_enable_x64', True)"
+        )
+    solver = diffrax.Euler() if solver is None else solver
+    devices = list(jax.devices() if devices is None else devices)
+    options = _Options(
+        t0=float(t0),
+        t1=float(t1),
+        dt=float(dt),
+        solver=solver,
+        tolerance=float(tolerance),
+        sliding_tolerance=None if sliding_tolerance is None else float(sliding_tolerance),
+        state_bound=float(state_bound),
+    )
+
+    run_config = {
+        "n": n,
+        "seed": int(seed),
+        "sampler": sampler.describe(),
+        "t0": options.t0,
+        "t1": options.t1,
+        "dt": options.dt,
+        "num_steps": num_steps,
+        "solver": type(solver).__name__,
+        "tolerance": options.tolerance,
+        "sliding_tolerance": options.sliding_tolerance,
+        "state_bound": options.state_bound,
+        "dtype": dtype.name,
+        "chunk_size": chunk_size,
+        "system": _describe_system(system),
+    }
+    fingerprint = hashlib.sha256(
+        json.dumps(_jsonable(run_config), sort_keys=True).encode()
+        + _system_fingerprint(system).encode()
+    ).hexdigest()
+    is_writer = jax.process_index() == 0
+    out = None if out is None else Path(out)
+    if out is not None:
+        _claim_output(out, run_config, fingerprint, is_writer)
+
+    num_chunks = math.ceil(n / chunk_size)
+    bounds = [(i * chunk_size, min((i + 1) * chunk_size, n)) for i in range(num_chunks)]
+    chunk_path = lambda i: out / "chunks" / f"chunk_{i:05d}.npz"  # type: ignore[operator]
+    finished: dict[int, dict[str, np.ndarray]] = {}
+    if out is not None:
+        for i, (start, stop) in enumerate(bounds):
+            arrays = _read_chunk(chunk_path(i), start, stop)
+            if arrays is not None:
+                finished[i] = arrays
+        finished = _agree_on_finished(finished, num_chunks)
+    resumed_chunks = len(finished)
+
+    padded_size = math.ceil(chunk_size / len(devices)) * len(devices)
+    todo = [i for i in range(num_chunks) if i not in finished]
+    runner = _BatchRunner(system, options, dtype, padded_size, devices) if todo else None
+    reference = system.reference(options.t0)
+    offset = np.array([float(reference.position), float(reference.velocity)])
+
+    from tqdm.auto import tqdm
+
+    bar = tqdm(
+        total=n,
+        initial=sum(stop - start for i, (start, stop) in enumerate(bounds) if i in finished),
+        unit="traj",
+        unit_scale=n >= 10_000,
+        desc="sweep",
+        disable=not progress or not is_writer,
+        file=sys.stderr,
+        smoothing=0.1,
+    )
+    run_start = time.perf_counter()
+    computed_states = 0
+    collected = dict(finished)
+    with bar:
+        for i in todo:
+            start, stop = bounds[i]
+            points = sampler.sample(int(seed), np.arange(start, stop), n)
+            if sampler.coordinates == "state":
+                states, errors = points, points - offset
+            else:
+                states, errors = points + offset, points
+            if not np.all(np.isfinite(states)):
+                raise ValueError(
+                    f"the {sampler.name()} sampler gave non-finite initial states in chunk {i}"
+                )
+            padded = np.concatenate([states, np.repeat(states[-1:], padded_size - len(states), 0)])
+            assert runner is not None
+            metrics = runner(padded)
+            arrays = {name: value[: stop - start] for name, value in metrics.items()}
+            arrays |= {
+                "initial_states": states,
+                "initial_errors": errors,
+                "bounds": np.array([start, stop]),
+            }
+            if out is not None and is_writer:
+                _write_chunk(chunk_path(i), arrays)
+            collected[i] = arrays
+            computed_states += stop - start
+            bar.update(stop - start)
+    run_time = time.perf_counter() - run_start
+
+    gathered = {
+        name: np.concatenate([collected[i][name] for i in range(num_chunks)])
+        for name in (*_METRICS, "result", "initial_states", "initial_errors")
+    }
+    result_names = _result_names()
+    codes, counts = np.unique(gathered["result"], return_counts=True)
+    meta = {
+        "format_version": _FORMAT_VERSION,
+        "config": _jsonable(run_config) | {"extra": _jsonable(dict(config or {}))},
+        "fingerprint": fingerprint,
+        "seed": int(seed),
+        "n": n,
+        "predefined_bound": predefined_bound(system),
+        "csv_columns": list(CSV_COLUMNS),
+        "result_counts": {result_names[int(c)]: int(k) for c, k in zip(codes, counts, strict=True)},
+        "diverged": int(np.sum(gathered["result"] != int(RolloutResult.successful._value))),
+        "versions": _versions(),
+        "backend": jax.default_backend(),
+        "device_count": len(devices),
+        "process_count": jax.process_count(),
+        "devices": [str(device) for device in devices],
+        "resumed_chunks": resumed_chunks,
+        "computed_states": computed_states,
+        "compile_time_s": None if runner is None else runner.compile_time,
+        "run_time_s": run_time,
+        "state_steps_per_s": computed_states * num_steps / run_time if computed_states else None,
+        "wall_time_s": time.perf_counter() - wall_start,
+    }
+    result = SweepResult(
+        initial_states=gathered["initial_states"],
+        initial_errors=gathered["initial_errors"],
+        settling_time=gathered["settling_time"],
+        reaching_time=gathered["reaching_time"],
+        ise=gathered["ise"],
+        peak_u=gathered["peak_u"],
+        chattering=gathered["chattering"],
+        divergence_time=gathered["divergence_time"],
+        result=gathered["result"],
+        meta=meta,
+    )
+    if out is not None and is_writer:
+        save_sweep(out, result)
+    return result
+
+
+def _agree_on_finished(finished: dict, num_chunks: int) -> dict:
+    """In a multi-process run, use the chunks process 0 found, so all processes agree."""
+    if jax.process_count() == 1:
+        return finished
+    from jax.experimental import multihost_utils
+
+    mask = np.zeros(num_chunks, dtype=np.int32)
+    mask[list(finished)] = 1
+    mask = np.asarray(multihost_utils.broadcast_one_to_all(mask))
+    return {i: arrays for i, arrays in finished.items() if mask[i]}
+
+
+def _claim_output(out: Path, run_config: dict, fingerprint: str, is_writer: bool) -> None:
+    """Record the configuration in ``out/sweep.json``, or check it against an earlier run."""
+    record = out / "sweep.json"
+    if record.exists():
+        try:
+            previous = json.loads(record.read_text())
+        except (OSError, json.JSONDecodeError) as error:
+            raise ValueError(f"{str(record)!r} cannot be read: {error}") from None
+        if previous.get("fingerprint") != fingerprint:
+            raise ValueError(
+                f"the output folder {str(out)!r} holds a sweep with a different configuration "
+                "(system, sampler, seed, N, horizon, step, tolerances, dtype or chunk size); "
+                "use another --out or delete the folder to start afresh"
+            )
+        return
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {str(out)!r} is a file, not a folder")
+    if is_writer:
+        content = {"fingerprint": fingerprint, "config": _jsonable(run_config)}
+        text = json.dumps(content, indent=2) + "\n"
+        _atomic_write(record, lambda file: file.write(text.encode()))
+
+
+# ------------------------------------------------------------------------------ saving, loading
+
+
+def save_sweep(out: str | Path, result: SweepResult) -> None:
+    """Write ``results.csv`` (`CSV_COLUMNS`), ``results.npz`` and ``meta.json`` to ``out``.
+
+    The CSV holds floats with 17 significant digits (exact round trip), ``inf`` for
+    not settled, and ``diverged`` as 0/1; ``results.npz`` adds the `RolloutResult` code and
+    the divergence time of every state.
+    """
+    out = Path(out)
+    columns = result.columns()
+    table = np.column_stack([np.asarray(columns[name], dtype=np.float64) for name in CSV_COLUMNS])
+
+    def write_csv(file):
+        # streamed row by row into the (binary) temporary file: no copy of the whole text
+        np.savetxt(
+            file,
+            table,
+            delimiter=",",
+            header=",".join(CSV_COLUMNS),
+            comments="",
+            fmt=["%.17g"] * (len(CSV_COLUMNS) - 1) + ["%d"],
+        )
+
+    _atomic_write(out / "results.csv", write_csv)
+    arrays = {
+        "initial_states": result.initial_states,
+        "initial_errors": result.initial_errors,
+        **{name: getattr(result, name) for name in _METRICS},
+        "result": result.result,
+    }
+    _atomic_write(out / "results.npz", lambda file: np.savez(file, **arrays))
+    text = json.dumps(_jsonable(result.meta), indent=2) + "\n"
+    _atomic_write(out / "meta.json", lambda file: file.write(text.encode()))
+
+
+def load_sweep(out: str | Path) -> SweepResult:
+    """Read a sweep written by `sweep` or `save_sweep` (results.npz if present, else the CSV)."""
+    out = Path(out)
+    try:
+        meta = json.loads((out / "meta.json").read_text())
+    except (OSError, json.JSONDecodeError) as error:
+        raise ValueError(f"{str(out / 'meta.json')!r} cannot be read: {error}") from None
+    if (out / "results.npz").exists():
+        with np.load(out / "results.npz") as data:
+            arrays = {name: data[name] for name in data.files}
+        return SweepResult(**arrays, meta=meta)
+    table = np.loadtxt(out / "results.csv", delimiter=",", skiprows=1, ndmin=2)
+    column = {name: table[:, i] for i, name in enumerate(CSV_COLUMNS)}
+    diverged = column["diverged"].astype(bool)
+    return SweepResult(
+        initial_states=np.stack([column["x1_0"], column["x2_0"]], axis=-1),
+        initial_errors=np.stack([column["e0"], column["edot0"]], axis=-1),
+        settling_time=column["settling_time"],
+        reaching_time=column["reaching_time"],
+        ise=column["ise"],
+        peak_u=column["peak_u"],
+        chattering=column["chattering"],
+        divergence_time=np.full(diverged.shape, np.nan),
+        # The CSV keeps only the flag: a diverged state is given the generic code.
+        result=np.where(
+            diverged,
+            int(RolloutResult.nonfinite._value),
+            int(RolloutResult.successful._value),
+        ).astype(np.int8),
+        meta=meta,
+    )
+
+
+def read_csv(path: str | Path) -> dict[str, np.ndarray]:
+    """The columns of a ``results.csv`` as a dict of arrays (``diverged`` as bool)."""
+    path = Path(path)
+    with path.open() as file:
+        header = file.readline().strip().split(",")
+    table = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+    columns = {name: table[:, i] for i, name in enumerate(header)}
+    if "diverged" in columns:
+        columns["diverged"] = columns["diverged"].astype(bool)
+    return columns
+
+
+def largest_settling_time_by_decade(
+    result: SweepResult,
+) -> list[dict[str, Any]]:
+    """The largest settling time per decade of ``|(e(0), e'(0))|``, with counts.
+
+    One row per decade ``[10^k, 10^(k+1))`` that holds states: ``decade`` (k), ``states``,
+    ``diverged``, ``not_settled`` (settling time ``inf`` without divergence) and
+    ``largest_settling_time`` among the settled states (``None`` if none settled).
+    """
+    norm = result.initial_error_norm
+    decades = np.floor(np.log10(np.where(norm > 0, norm, np.nan)))
+    rows = []
+    for decade in np.unique(decades[np.isfinite(decades)]).astype(int):
+        inside = decades == decade
+        settled = inside & np.isfinite(result.settling_time)
+        rows.append(
+            {
+                "decade": int(decade),
+                "states": int(np.sum(inside)),
+                "diverged": int(np.sum(inside & result.diverged)),
+                "not_settled": int(
+                    np.sum(inside & ~result.diverged & ~np.isfinite(result.settling_time))
+                ),
+                "largest_settling_time": (
+                    float(np.max(result.settling_time[settled])) if np.any(settled) else None
+                ),
+            }
+        )
+    return rows
