@@ -33,6 +33,7 @@ nav:
   - Equations to functions: equations.md
   - Departures from the print: departures.md
   - Defaults and their reasons: defaults.md
+  - Settling-time sweeps: sweeps.md
   - API:
       - Predefined-time law and elementary functions: api/law.md
       - Plants, friction, references: api/plants.md
