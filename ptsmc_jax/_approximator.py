@@ -46,7 +46,9 @@ def gaussian_basis(
     delta: Float[Array, " n"], centres: Float[Array, "j n"], widths: Float[Array, " j"]
 ) -> Float[Array, " j"]:
     """The hypothalamus layer (12): ``g_i = exp(-||delta - gamma_i||^2 / b_i^2)``."""
-    squared_distance = jnp.sum(jnp.square(delta[None, :] - centres), axis=-1)
+    # The sum over the (short) input axis is written out: XLA on CPU sends a jnp.sum fused
+    # with exp to a slow library reduction (docs/benchmarks.md); the arithmetic is the same.
+    squared_distance = sum(jnp.square(delta[i] - centres[:, i]) for i in range(centres.shape[-1]))
     return jnp.exp(-squared_distance / jnp.square(widths))
 
 

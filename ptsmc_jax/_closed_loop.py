@@ -100,6 +100,11 @@ class ClosedLoop(eqx.Module):
         """The closed-loop right-hand side, in diffrax's ``(t, y, args)`` convention."""
         return self.evaluate(t, state)[0]
 
+    @staticmethod
+    def monitored(state: ClosedLoopState) -> State:
+        """The part of the state a rollout checks for divergence: the plant state ``x``."""
+        return state.plant
+
     def observe(self, t: ArrayLike, state: ClosedLoopState) -> Observation:
         """The observed signals at ``(t, state)``."""
         return self.evaluate(t, state)[1]

@@ -21,7 +21,10 @@ def abs_power(z: ArrayLike, p: ArrayLike) -> Array:
     z = jnp.asarray(z)
     is_zero = z == 0
     safe = jnp.where(is_zero, jnp.ones_like(z), jnp.abs(z))
-    return jnp.where(is_zero, jnp.zeros_like(z), safe**p)
+    # exp(p log|z|) rather than |z|**p: XLA on CPU lowers pow to a scalar library call, about
+    # 5x slower than its vectorised exp and log (docs/benchmarks.md); the relative difference
+    # is a few ulp times |p log|z||.
+    return jnp.where(is_zero, jnp.zeros_like(z), jnp.exp(p * jnp.log(safe)))
 
 
 def signed_power(z: ArrayLike, p: ArrayLike) -> Array:

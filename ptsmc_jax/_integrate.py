@@ -184,6 +184,7 @@ def integrate(
     tolerance: float = 1e-2,
     sliding_tolerance: float | None = None,
     state_bound: float = 1e8,
+    monitor: Callable[[PyTree], PyTree] | None = None,
     checkpoint: bool = False,
 ) -> Rollout:
     """Integrate ``y' = vector_field(t, y, args)`` with a fixed step and online metrics.
@@ -194,8 +195,13 @@ def integrate(
     the same). ``save_every=k`` saves the state and observation at every k-th step and at ``t1``;
     ``None`` saves only the end, so memory does not grow with the horizon. A state that becomes
     non-finite or exceeds ``state_bound`` is frozen at its last good value, its metrics stop
-    accumulating and ``result`` says why. ``checkpoint=True`` rematerialises each step in
-    reverse mode. Pure and traceable: ``jit``, ``vmap`` and ``grad`` apply.
+    accumulating and ``result`` says why. ``monitor(y)`` selects the part of the state that is
+    checked (default: all of it); checking a closed loop's plant state alone is about 1.6x
+    faster per step (docs/benchmarks.md) and still catches a diverging approximator one step
+    later, through the control it produces. ``checkpoint=True`` rematerialises each step in
+    reverse mode, and each block of ``save_every > 1`` steps too, so reverse mode stores
+    ``N / save_every + save_every`` carries (``save_every`` near ``sqrt(N)``: bounded memory
+    for long horizons). Pure and traceable: ``jit``, ``vmap`` and ``grad`` apply.
     """
     num_steps = step_count(t0, t1, dt)
     check_positive("tolerance", tolerance)
@@ -224,9 +230,9 @@ def integrate(
         y1, _, _, solver_state, solver_result = solver.step(
             terms, t, t + dt, y, args, solver_state, made_jump=False
         )
-        new_leaves = jax.tree.leaves(y1)
-        finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(leaf)) for leaf in new_leaves]))
-        bounded = jnp.all(jnp.stack([jnp.all(jnp.abs(leaf) <= state_bound) for leaf in new_leaves]))
+        checked = jax.tree.leaves(y1 if monitor is None else monitor(y1))
+        finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(leaf)) for leaf in checked]))
+        bounded = jnp.all(jnp.stack([jnp.all(jnp.abs(leaf) <= state_bound) for leaf in checked]))
         solver_ok = solver_result == diffrax.RESULTS.successful
         new_result = RolloutResult.where(
             finite,
@@ -270,6 +276,8 @@ def integrate(
             carry, _ = jax.lax.scan(silent, carry, length=save_every - 1)
             return carry, sample
 
+        if checkpoint and save_every > 1:
+            block = jax.checkpoint(block)  # pyright: ignore[reportAssignmentType]
         carry, saved = jax.lax.scan(block, carry, length=num_steps // save_every)
 
     k, y, _, acc, result = carry

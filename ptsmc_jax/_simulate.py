@@ -66,6 +66,7 @@ def _simulate(
         tolerance=tolerance,
         sliding_tolerance=sliding_tolerance,
         state_bound=state_bound,
+        monitor=system.monitored,
         checkpoint=checkpoint,
     )
     observation = rollout.observations

@@ -144,6 +144,7 @@ def _rollout_metrics(system: ClosedLoop, x0: jax.Array, options: "_Options") -> 
         tolerance=options.tolerance,
         sliding_tolerance=options.sliding_tolerance,
         state_bound=options.state_bound,
+        monitor=system.monitored,
     )
     metrics = rollout.metrics
     diverged = rollout.result != RolloutResult.successful
