@@ -34,6 +34,7 @@ nav:
   - Departures from the print: departures.md
   - Defaults and their reasons: defaults.md
   - Settling-time sweeps: sweeps.md
+  - Gain tuning: tuning.md
   - Benchmarks: benchmarks.md
   - API:
       - Predefined-time law and elementary functions: api/law.md

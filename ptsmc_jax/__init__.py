@@ -96,5 +96,14 @@ from ._sweep import (
     load_sweep as load_sweep,
     sweep as sweep,
 )
+from ._tune import (
+    TrajectoryEvaluation as TrajectoryEvaluation,
+    TuneConfig as TuneConfig,
+    TuneResult as TuneResult,
+    TuningLoss as TuningLoss,
+    evaluate_gains as evaluate_gains,
+    smooth_surrogate as smooth_surrogate,
+    tune as tune,
+)
 
 __version__ = "0.1.0"

@@ -13,6 +13,7 @@ from collections.abc import Sequence
 COMMAND_MODULES: list[str] = [
     "ptsmc_jax._cli_reproduce",
     "ptsmc_jax._cli_sweep",
+    "ptsmc_jax._cli_tune",
 ]
 
 

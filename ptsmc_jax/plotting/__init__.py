@@ -14,3 +14,8 @@ from ._sweep import (
     settling_time_plot as settling_time_plot,
     sliding_phase_settling_plot as sliding_phase_settling_plot,
 )
+from ._tune import (
+    tuning_history_figure as tuning_history_figure,
+    tuning_loss_plot as tuning_loss_plot,
+    tuning_parameters_plot as tuning_parameters_plot,
+)

@@ -1,0 +1,186 @@
+"""``ptsmc tune``: gradient-based gain tuning through the rollout (docs/tuning.md)."""
+
+import argparse
+import dataclasses
+import json
+from pathlib import Path
+
+from ._paper import APPROXIMATORS, CONTROLLERS
+
+
+def _nonnegative_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"{value} is not allowed: it must be >= 0")
+    return value
+
+
+def _positive_int(text: str) -> int:
+    value = _nonnegative_int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{value} is not allowed: it must be >= 1")
+    return value
+
+
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not value > 0 or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"{value} is not allowed: it must be positive")
+    return value
+
+
+def parse_loss(text: str) -> dict[str, float]:
+    """``"itae=1,effort=1e-5"`` -> ``{"itae": 1.0, "effort": 1e-5}`` (fields of `TuningLoss`)."""
+    from ._tune import TuningLoss
+
+    fields = [field.name for field in dataclasses.fields(TuningLoss)]
+    values: dict[str, float] = {}
+    for item in filter(None, (part.strip() for part in text.split(","))):
+        key, sep, value = item.partition("=")
+        key = key.strip()
+        if not sep:
+            raise ValueError(f"--loss item {item!r} is not of the form name=value")
+        if key not in fields:
+            raise ValueError(f"--loss: unknown loss field {key!r}; allowed: {fields}")
+        try:
+            values[key] = float(value)
+        except ValueError:
+            raise ValueError(f"--loss: {key} = {value!r} is not a number") from None
+    return values
+
+
+def register(subparsers) -> None:
+    """Add the ``tune`` sub-command."""
+    parser = subparsers.add_parser(
+        "tune",
+        help="tune a controller's gains by gradient descent through the rollout",
+        description="Tune gains (PT-NTSMC: K, eta1, eta2, lambda1..4 by default) on a batch of "
+        "initial states with a smooth surrogate of sign, then evaluate the discontinuous "
+        "controller on held-out states. Writes params.json, history.csv, report.json and "
+        "loss_curve.png to --out.",
+    )
+    parser.add_argument("--controller", choices=CONTROLLERS, default="ptntsmc")
+    parser.add_argument("--approximator", choices=APPROXIMATORS, default="enn")
+    parser.add_argument("--steps", type=_nonnegative_int, default=None, help="optimiser steps")
+    parser.add_argument("--batch", type=_positive_int, default=None, help="training states")
+    parser.add_argument("--heldout", type=_positive_int, default=None, help="held-out states")
+    parser.add_argument("--seed", type=_nonnegative_int, default=None, help="sampling seed")
+    parser.add_argument("--params", metavar="FILE", help="params.json with the initial gains")
+    parser.add_argument(
+        "--parameters",
+        metavar="NAMES",
+        help="comma-separated parameters to tune (default: the controller's defaults)",
+    )
+    parser.add_argument(
+        "--loss",
+        metavar="NAME=VALUE,...",
+        default="",
+        help="loss fields: itae, effort, chattering, settling (weights), target_time, "
+        "tolerance, sharpness",
+    )
+    parser.add_argument("--config", metavar="FILE", help="TuneConfig as JSON (flags override)")
+    parser.add_argument("--t1", type=_positive_float, default=None, help="tuning horizon [s]")
+    parser.add_argument("--dt", type=_positive_float, default=None, help="tuning step [s]")
+    parser.add_argument("--learning-rate", type=_positive_float, default=None)
+    parser.add_argument("--optimizer", default=None, help="optax alias: adam, sgd, ...")
+    parser.add_argument("--gradient", choices=("reverse", "forward"), default=None)
+    parser.add_argument("--float32", action="store_true", help="run in float32 (default float64)")
+    parser.add_argument("--out", required=True, help="output folder")
+    parser.set_defaults(run=run)
+
+
+def build_config(args: argparse.Namespace):
+    """The `TuneConfig` from ``--config`` and the flags (raises ``ValueError`` on bad input)."""
+    from ._tune import TuneConfig
+
+    data = {}
+    if args.config is not None:
+        try:
+            data = json.loads(Path(args.config).read_text())
+        except (OSError, json.JSONDecodeError) as error:
+            raise ValueError(f"config file {args.config!r} cannot be read: {error}") from None
+        if not isinstance(data, dict):
+            raise ValueError(f"config file {args.config!r} must hold a JSON object")
+    flags = {
+        "steps": args.steps,
+        "batch_size": args.batch,
+        "heldout_size": args.heldout,
+        "seed": args.seed,
+        "t1": args.t1,
+        "dt": args.dt,
+        "learning_rate": args.learning_rate,
+        "optimizer": args.optimizer,
+        "gradient": args.gradient,
+    }
+    data |= {key: value for key, value in flags.items() if value is not None}
+    if args.parameters is not None:
+        data["parameters"] = tuple(n.strip() for n in args.parameters.split(",") if n.strip())
+    loss = dict(data.get("loss") or {}) | parse_loss(args.loss)
+    if loss:
+        data["loss"] = loss
+    try:
+        return TuneConfig.from_dict(data)
+    except TypeError as error:  # a wrong type in the JSON file
+        raise ValueError(f"bad configuration: {error}") from None
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run ``ptsmc tune``."""
+    import jax
+
+    jax.config.update("jax_enable_x64", not args.float32)
+    from ._paper import paper_example
+    from ._params import load_parameters, with_parameters
+    from ._tune import save_tuning, tune
+
+    config = build_config(args)
+    system = paper_example(args.controller, args.approximator)
+    if args.params is not None:
+        named, values = load_parameters(args.params)
+        if named is not None and named != args.controller:
+            raise ValueError(
+                f"params file {args.params!r} holds gains of controller {named!r}, not of "
+                f"--controller {args.controller!r}"
+            )
+        system = with_parameters(system, values)
+    every = max(1, config.steps // 10)
+
+    def progress(step: int, loss: float, parameters: dict[str, float]) -> None:
+        if step % every == 0 or step == config.steps - 1:
+            gains = ", ".join(f"{k}={v:.4g}" for k, v in parameters.items())
+            print(f"step {step + 1}/{config.steps}: loss {loss:.5g}; {gains}", flush=True)
+
+    result = tune(system, config=config, callback=progress)
+    out = Path(args.out)
+    paths = save_tuning(out, result)
+
+    import matplotlib.pyplot as plt
+
+    from .plotting import tuning_history_figure
+
+    figure = tuning_history_figure(
+        result.history, title=f"ptsmc tune --controller {args.controller}"
+    )
+    figure.savefig(out / "loss_curve.png", dpi=130)
+    plt.close(figure)
+
+    before, after = result.evaluation["before"], result.evaluation["after"]
+    print(
+        f"surrogate loss: train {result.train_loss_before:.5g} -> {result.train_loss_after:.5g}, "
+        f"held-out {result.heldout_loss_before:.5g} -> {result.heldout_loss_after:.5g}"
+    )
+    seconds = lambda value: "none settled" if value is None else f"{value:.4g} s"
+    print(
+        f"discontinuous, held-out: loss {before['loss']:.5g} -> {after['loss']:.5g}, mean "
+        f"settling time {seconds(before['settling_time_mean'])} -> "
+        f"{seconds(after['settling_time_mean'])}"
+    )
+    names = ", ".join(str(path) for path in [*paths.values(), out / "loss_curve.png"])
+    print(f"written: {names}")
+    return 0

@@ -1,0 +1,225 @@
+"""Gain tuning: gradient against finite differences, constraints, held-out loss, params.json.
+
+One short tuning run (horizon 0.3 s, dt = 1e-3, 4 states) is shared by the module; the other
+tests reuse its compiled loss and gradient (same shapes and static configuration).
+"""
+
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+import pytest
+
+import ptsmc_jax as pj
+from ptsmc_jax import cli
+from ptsmc_jax._params import get_parameters, load_parameters, with_parameters
+from ptsmc_jax._tune import (
+    _loss_and_gradient,
+    _loss_value,
+    _RolloutSpec,
+    checkpoint_block,
+    read_history,
+    resolve_parameters,
+    sample_initial_states,
+    save_tuning,
+    to_constrained,
+    to_unconstrained,
+)
+
+# dt = 1e-3 needs a wide boundary layer for the surrogate to be smooth on the step grid:
+# K dt / epsilon and (1/I) dt / friction_smoothing both below 1 (docs/tuning.md).
+CONFIG = pj.TuneConfig(
+    steps=4,
+    batch_size=4,
+    heldout_size=4,
+    seed=1,
+    t1=0.3,
+    dt=1e-3,
+    epsilon_start=0.1,
+    epsilon_end=0.05,
+    friction_smoothing=0.025,
+    evaluation_t1=0.3,
+    evaluation_dt=1e-3,
+)
+
+
+@pytest.fixture(scope="module")
+def result() -> pj.TuneResult:
+    return pj.tune("ptntsmc", config=CONFIG)
+
+
+def _spec(system, gradient: str) -> _RolloutSpec:
+    names = resolve_parameters(system, None)
+    steps = round(CONFIG.t1 / CONFIG.dt)
+    block = checkpoint_block(steps)
+    return _RolloutSpec(names, CONFIG.t1, CONFIG.dt, CONFIG.loss, gradient, block, 100.0)
+
+
+def test_gradient_matches_central_finite_differences(result):
+    del result  # compiles the reverse-mode gradient and the loss for these shapes
+    assert jax.config.read("jax_enable_x64")
+    system = pj.paper_example("ptntsmc")
+    spec = _spec(system, "reverse")
+    u0 = to_unconstrained(spec.names, {k: float(v) for k, v in get_parameters(system).items()})
+    states, _ = sample_initial_states(CONFIG)
+    epsilon, smoothing = jnp.asarray(0.1), jnp.asarray(0.025)
+    _, reverse, dropped = _loss_and_gradient(u0, epsilon, smoothing, system, states, spec)
+    _, forward, _ = _loss_and_gradient(
+        u0, epsilon, smoothing, system, states, spec._replace(gradient="forward")
+    )
+    assert int(dropped) == 0
+    h = 1e-6  # the loss has kinks (saturation (10)) on the 1e-4 scale; see docs/tuning.md
+    basis = np.eye(len(spec.names))
+    central = np.array(
+        [
+            (
+                float(_loss_value(u0 + h * e, epsilon, smoothing, system, states, spec))
+                - float(_loss_value(u0 - h * e, epsilon, smoothing, system, states, spec))
+            )
+            / (2 * h)
+            for e in basis
+        ]
+    )
+    assert np.all(np.abs(central) > 0)
+    for gradient in (reverse, forward):
+        error = np.linalg.norm(np.asarray(gradient) - central) / np.linalg.norm(central)
+        assert error < 1e-4, (np.asarray(gradient), central)
+    np.testing.assert_allclose(np.asarray(reverse), np.asarray(forward), rtol=1e-9, atol=0)
+
+
+@pytest.mark.parametrize("dtype", [jnp.float32, jnp.float64])
+def test_constraints_hold_after_any_number_of_steps(dtype):
+    names = ("K", "eta1", "eta2", "alpha", "lambda1", "lambda4")
+    allowed = {"eta1": (0.0, 1.0), "eta2": (0.0, 1.0)}
+
+    def check(u):
+        for name, value in to_constrained(names, u).items():
+            lower, upper = allowed.get(name, (0.0, np.inf))
+            assert np.isfinite(value) and lower < value < upper, (name, value)
+        # The constructors accept them: the same checks `with_parameters` runs.
+        values = {k: float(v) for k, v in to_constrained(names, u).items()}
+        with_parameters(pj.paper_example("ptntsmc"), values)
+
+    for extreme in (-1e30, -1e3, -40.0, 40.0, 1e3, 1e30):
+        check(jnp.full((len(names),), extreme, dtype))
+    # An optimiser that pushes every parameter to a boundary for many steps with a huge rate.
+    optimizer = optax.sgd(1e3)
+    u = jnp.zeros((len(names),), dtype)
+    state = optimizer.init(u)
+    push = jnp.asarray([1.0, 1.0, -1.0, -1.0, 1.0, -1.0], dtype)
+    for _ in range(200):
+        updates, state = optimizer.update(push, state, u)
+        u = optax.apply_updates(u, updates)
+    check(u)
+
+
+def test_tuning_keeps_constraints_and_records_history(result):
+    assert result.stats["skipped_steps"] == 0
+    assert len(result.history["step"]) == CONFIG.steps + 1
+    for name, values in result.history.items():
+        assert np.all(np.isfinite(values)), name
+    assert np.all((result.history["eta1"] > 0) & (result.history["eta1"] < 1))
+    assert np.all(result.history["K"] > 0)
+    assert result.system.controller.surface.T1 == 0.5  # predefined, never tuned
+
+
+def test_short_tuning_run_lowers_heldout_loss(result):
+    assert result.train_loss_after < result.train_loss_before
+    assert result.heldout_loss_after < result.heldout_loss_before
+    # The discontinuous evaluation runs on the held-out states and reports every metric.
+    for label in ("before", "after"):
+        summary = result.evaluation[label]
+        assert summary["states"] == CONFIG.heldout_size and summary["diverged"] == 0
+        for key in ("settling_time_mean", "itae", "control_effort", "chattering"):
+            assert np.isfinite(summary[key])
+
+
+def test_params_json_round_trips_into_simulate(result, tmp_path):
+    paths = save_tuning(tmp_path, result)
+    controller, values = load_parameters(paths["params"])
+    assert controller == "ptntsmc"
+    loaded = with_parameters(pj.paper_example(controller), values)
+    for name, value in result.parameters.items():
+        assert float(get_parameters(loaded)[name]) == value
+    options = dict(t1=0.2, dt=1e-3, save_every=None)
+    expected = pj.simulate(result.system, pj.PAPER_INITIAL_STATE, **options).metrics
+    actual = pj.simulate(loaded, pj.PAPER_INITIAL_STATE, **options).metrics
+    assert float(actual.itae) == float(expected.itae)
+    history = read_history(paths["history"])
+    assert set(history) >= {"step", "loss", "gradient_norm", *result.parameters}
+    np.testing.assert_allclose(history["loss"], result.history["loss"], rtol=1e-12)
+    report = json.loads(paths["report"].read_text())
+    for key in ("train_loss_before", "train_loss_after", "heldout_loss_before"):
+        assert report[key] == getattr(result, key)
+    assert report["discontinuous"]["after"]["states"] == CONFIG.heldout_size
+
+
+def test_cli_tune_writes_outputs(result, tmp_path):
+    del result  # the CLI run below reuses the module's compiled functions
+    config = tmp_path / "config.json"
+    config.write_text(json.dumps(CONFIG.to_dict()))
+    out = tmp_path / "out"
+    code = cli.main(
+        [
+            "tune",
+            "--controller",
+            "ptntsmc",
+            "--config",
+            str(config),
+            "--steps",
+            "1",
+            "--out",
+            str(out),
+        ]
+    )
+    assert code == 0
+    for name in ("params.json", "history.csv", "report.json", "loss_curve.png"):
+        assert (out / name).is_file(), name
+    report = json.loads((out / "report.json").read_text())
+    assert report["config"]["steps"] == 1
+
+
+def test_bad_input_raises_clear_errors(tmp_path, capsys):
+    with pytest.raises(ValueError, match="steps"):
+        pj.TuneConfig(steps=-1)
+    with pytest.raises(ValueError, match="unknown parameter name"):
+        pj.tune("ptntsmc", config=pj.TuneConfig(parameters=("K", "kappa")))
+    with pytest.raises(ValueError, match="predefined"):
+        pj.tune("ptntsmc", config=pj.TuneConfig(parameters=("T1",)))
+    with pytest.raises(ValueError, match="cannot be tuned"):
+        pj.tune(with_parameters(pj.paper_example(), {"K": 0.0}), config=CONFIG)
+    with pytest.raises(ValueError, match="eta1"):
+        with_parameters(pj.paper_example(), {"eta1": 1.5})
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps({"controller": "ptntsmc", "parameters": {"eta1": 1.5}}))
+    out = str(tmp_path / "out")
+    assert cli.main(["tune", "--params", str(bad), "--out", out]) == 2
+    assert "eta1" in capsys.readouterr().err
+    assert cli.main(["tune", "--parameters", "K,kappa", "--out", out]) == 2
+    assert "kappa" in capsys.readouterr().err
+    assert cli.main(["tune", "--loss", "itae=1,speed=2", "--out", out]) == 2
+    assert "speed" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exit_info:
+        cli.main(["tune", "--steps", "-3", "--out", out])
+    assert exit_info.value.code == 2
+    assert "--steps" in capsys.readouterr().err
+
+
+def test_smooth_surrogate_replaces_only_the_discontinuities():
+    system = pj.paper_example("fixed_time")
+    surrogate = pj.smooth_surrogate(system, 0.02, 0.01)
+    assert isinstance(surrogate.controller.reaching_law.switching, pj.SmoothSign)
+    assert isinstance(surrogate.plant.friction, pj.SmoothStribeckFriction)
+    assert float(surrogate.plant.friction.smoothing) == 0.01
+    assert get_parameters(surrogate).keys() == get_parameters(system).keys()
+    for name, value in get_parameters(system).items():
+        assert float(get_parameters(surrogate)[name]) == float(value)
+
+
+def test_checkpoint_block_is_the_divisor_nearest_the_square_root():
+    assert checkpoint_block(10_000) == 100
+    assert checkpoint_block(20_000) in (125, 160)
+    assert checkpoint_block(7) == 1
+    assert 300 % checkpoint_block(300) == 0
