@@ -1,6 +1,6 @@
 """The one closed-loop vector field where plant, controller and adaptation meet."""
 
-from typing import Literal, NamedTuple
+from typing import Any, Literal, NamedTuple
 
 import equinox as eqx
 import jax.numpy as jnp
@@ -10,6 +10,7 @@ from ._adaptation import GradientAdaptation
 from ._approximator import AbstractApproximator, ExactModel
 from ._controller import AbstractController
 from ._custom_types import State
+from ._integrate import Rollout, integrate
 from ._plant import AbstractPlant
 from ._reference import AbstractReference, SinusoidalReference
 
@@ -108,3 +109,17 @@ class ClosedLoop(eqx.Module):
     def observe(self, t: ArrayLike, state: ClosedLoopState) -> Observation:
         """The observed signals at ``(t, state)``."""
         return self.evaluate(t, state)[1]
+
+    def rollout(self, x0: ArrayLike, **options: Any) -> Rollout:
+        """`integrate` this closed loop from the plant state ``x0`` (``options`` as there).
+
+        The one place where a closed loop meets the engine: `simulate` and `sweep` both call
+        it, so both check divergence on the plant state (`monitored`).
+        """
+        return integrate(
+            self.vector_field,
+            self.observe,
+            self.initial_state(x0),
+            monitor=self.monitored,
+            **options,
+        )

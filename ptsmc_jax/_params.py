@@ -18,7 +18,13 @@ from jaxtyping import Array, ArrayLike
 
 from ._adaptation import enn_adaptation
 from ._closed_loop import ClosedLoop
-from ._controller import finite_time_smc, fixed_time_smc, linear_smc, ptntsmc
+from ._controller import (
+    TerminalSlidingModeController,
+    finite_time_smc,
+    fixed_time_smc,
+    linear_smc,
+    ptntsmc,
+)
 from ._surface import FixedTimeSurface, LinearSurface, PredefinedTimeSurface
 
 Accessor = Callable[[ClosedLoop], Array]
@@ -99,14 +105,8 @@ def controller_name(system: ClosedLoop) -> str:
     ):
         if isinstance(surface, kind):
             return name
-    for name, (_, accessors) in CONTROLLER_PARAMETERS.items():
-        if name not in ("ptntsmc", "fixed_time", "linear"):
-            try:
-                for get in accessors.values():
-                    get(system)
-                return name
-            except AttributeError:
-                continue
+    if isinstance(system.controller, TerminalSlidingModeController):
+        return "finite_time"
     raise ValueError(f"no parameter table for controller {type(system.controller).__name__}")
 
 

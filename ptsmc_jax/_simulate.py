@@ -8,7 +8,7 @@ from jaxtyping import Array, Float
 from ._approximator import AbstractApproximator
 from ._closed_loop import ClosedLoop
 from ._custom_types import BoxCorner
-from ._integrate import Metrics, RolloutResult, integrate, step_count
+from ._integrate import Metrics, RolloutResult, step_count
 from ._validation import check_positive, check_state
 
 
@@ -54,10 +54,8 @@ def _simulate(
     checkpoint: bool,
     throw: bool,
 ) -> Response:
-    rollout = integrate(
-        system.vector_field,
-        system.observe,
-        system.initial_state(x0),
+    rollout = system.rollout(
+        x0,
         t0=t0,
         t1=t1,
         dt=dt,
@@ -66,7 +64,6 @@ def _simulate(
         tolerance=tolerance,
         sliding_tolerance=sliding_tolerance,
         state_bound=state_bound,
-        monitor=system.monitored,
         checkpoint=checkpoint,
     )
     observation = rollout.observations

@@ -34,7 +34,7 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from ._closed_loop import ClosedLoop
-from ._integrate import RolloutResult, integrate, step_count
+from ._integrate import RolloutResult, step_count
 from ._params import controller_name, get_parameters
 from ._reaching import PredefinedTimeReachingLaw
 from ._samplers import AbstractSampler, BoxSampler
@@ -132,10 +132,8 @@ class SweepResult:
 
 def _rollout_metrics(system: ClosedLoop, x0: jax.Array, options: "_Options") -> dict:
     """The metrics of one closed-loop rollout: `simulate`'s rollout with ``save_every=None``."""
-    rollout = integrate(
-        system.vector_field,
-        system.observe,
-        system.initial_state(x0),
+    rollout = system.rollout(
+        x0,
         t0=options.t0,
         t1=options.t1,
         dt=options.dt,
@@ -144,7 +142,6 @@ def _rollout_metrics(system: ClosedLoop, x0: jax.Array, options: "_Options") -> 
         tolerance=options.tolerance,
         sliding_tolerance=options.sliding_tolerance,
         state_bound=options.state_bound,
-        monitor=system.monitored,
     )
     metrics = rollout.metrics
     diverged = rollout.result != RolloutResult.successful
