@@ -18,7 +18,7 @@ def register(subparsers) -> None:
         "sweep",
         help="settling time over many initial states (results.csv, meta.json, figures)",
         description="Simulate the paper's closed loop from N initial states (vmapped, chunked, "
-        "sharded over all devices, resumable) and write DIR/results.csv, DIR/meta.json and "
+        "spread over all devices, resumable) and write DIR/results.csv, DIR/meta.json and "
         "two figures. Restarting with the same --out continues an interrupted sweep.",
     )
     parser.add_argument("--controller", choices=CONTROLLERS, default="ptntsmc")

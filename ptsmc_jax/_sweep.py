@@ -3,12 +3,13 @@
 The batch is ``jax.vmap`` of exactly the rollout `simulate` runs (`integrate` over the
 `ClosedLoop`'s ``vector_field`` and ``observe`` with ``save_every=None``), so memory per state
 does not grow with the horizon and every metric of SPEC section 7 is accumulated online. The
-states are processed in chunks of a fixed size, which bounds memory for any ``N``; each chunk
-is sharded over all visible devices (``NamedSharding`` over a 1-D mesh, the chunk padded to a
-multiple of the device count), so the same code runs on one CPU, several GPUs or several hosts
-through ``jax.distributed``. With an output folder every finished chunk is written atomically
-to ``DIR/chunks/``; a sweep restarted with the same folder and configuration skips the chunks
-it finds and gives results identical to an uninterrupted run (docs/sweeps.md).
+states are processed in chunks of a fixed size, which bounds memory for any ``N``; the chunks
+are spread over all visible devices, one whole chunk per device at a time, each device running
+the same program compiled for one device (on CPU, four devices give bit for bit the results of
+one), and the same code runs on one CPU, several GPUs or several hosts through
+``jax.distributed``. With an output folder every finished chunk is written atomically to
+``DIR/chunks/``; a sweep restarted with the same folder and configuration skips the chunks it
+finds and gives results identical to an uninterrupted run (docs/sweeps.md).
 """
 
 import dataclasses
@@ -31,7 +32,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.sharding import Mesh, NamedSharding, PartitionSpec
+from jax.sharding import Mesh, NamedSharding, PartitionSpec, SingleDeviceSharding
 
 from ._closed_loop import ClosedLoop
 from ._integrate import RolloutResult, step_count
@@ -178,11 +179,6 @@ def _cast(tree, dtype):
     return jax.tree.map(cast, tree)
 
 
-def _global_array(host: np.ndarray, sharding: NamedSharding) -> jax.Array:
-    """A (possibly multi-process) global array from the same host data on every process."""
-    return jax.make_array_from_callback(host.shape, sharding, lambda index: host[index])
-
-
 def _to_host(tree) -> dict[str, np.ndarray]:
     if jax.process_count() > 1:
         from jax.experimental import multihost_utils
@@ -191,11 +187,11 @@ def _to_host(tree) -> dict[str, np.ndarray]:
     return {name: np.asarray(value) for name, value in tree.items()}
 
 
-#: Compiled batch rollouts, keyed by everything that shapes the computation (see _cache_key).
+#: Compiled chunk rollouts, keyed by everything that shapes the computation (see _cache_key).
 _COMPILED: dict[Any, Any] = {}
 
 
-def _cache_key(dynamic, static, options, dtype, padded_size, devices) -> Any:
+def _cache_key(dynamic, static, options, dtype, chunk_size, device) -> Any:
     static_leaves, static_treedef = jax.tree.flatten(static)
     dynamic_leaves, dynamic_treedef = jax.tree.flatten(dynamic)
     key = (
@@ -205,8 +201,8 @@ def _cache_key(dynamic, static, options, dtype, padded_size, devices) -> Any:
         tuple((leaf.shape, str(leaf.dtype)) for leaf in dynamic_leaves),
         options,
         str(dtype),
-        padded_size,
-        tuple((device.platform, device.id, device.process_index) for device in devices),
+        chunk_size,
+        (device.platform, device.id, device.process_index),
     )
     try:
         hash(key)
@@ -216,44 +212,79 @@ def _cache_key(dynamic, static, options, dtype, padded_size, devices) -> Any:
 
 
 class _BatchRunner:
-    """One compiled, sharded ``vmap`` of the rollout over a padded chunk of initial states.
+    """The compiled ``vmap`` of the rollout over one padded chunk, on all devices at once.
 
-    The gains are arguments, not constants, so a new system of the same structure (another
-    gain, another controller instance) reuses the compiled executable.
+    Every device computes whole chunks with its own executable of one program: the one XLA
+    compiles for a single device and a ``(chunk_size, 2)`` batch. A state's metrics therefore
+    do not depend on the device or process count, which a partitioned (SPMD) program, or a
+    batch of another shape, would change in the last bits (docs/sweeps.md). The gains are
+    arguments, not constants, so a new system of the same structure (another gain, another
+    controller instance) reuses the compiled executables.
     """
 
-    def __init__(self, system, options, dtype, padded_size, devices):
-        self.mesh = Mesh(np.asarray(devices), ("batch",))
-        self.batch = NamedSharding(self.mesh, PartitionSpec("batch"))
-        self.replicated = NamedSharding(self.mesh, PartitionSpec())
+    def __init__(self, system, options, dtype, chunk_size, devices):
+        self.devices = list(devices)
+        self.batch = NamedSharding(
+            Mesh(np.asarray(self.devices), ("batch",)), PartitionSpec("batch")
+        )
         self.dtype = dtype
+        self.chunk_size = chunk_size
         dynamic, static = eqx.partition(_cast(system, dtype), eqx.is_array)
         host_leaves = jax.tree.map(np.asarray, dynamic)
-        self.dynamic = jax.tree.map(lambda x: _global_array(x, self.replicated), host_leaves)
-        key = _cache_key(dynamic, static, options, dtype, padded_size, devices)
-        self.compile_time = 0.0
-        if key is not None and key in _COMPILED:
-            self.compiled = _COMPILED[key]
-            return
 
         def run(dynamic, x0):
             closed_loop = eqx.combine(dynamic, static)
             return jax.vmap(lambda x: _rollout_metrics(closed_loop, x, options))(x0)
 
-        abstract_x0 = jax.ShapeDtypeStruct((padded_size, 2), dtype, sharding=self.batch)
-        start = time.perf_counter()
-        self.compiled = (
-            jax.jit(run, in_shardings=(self.replicated, self.batch), out_shardings=self.batch)
-            .lower(self.dynamic, abstract_x0)
-            .compile()
-        )
-        self.compile_time = time.perf_counter() - start
-        if key is not None:
-            _COMPILED[key] = self.compiled
+        jitted = jax.jit(run)
+        self.dynamic: dict[Any, Any] = {}
+        self.compiled: dict[Any, Any] = {}
+        self.compile_time = 0.0
+        for device in self.devices:
+            if device.process_index != jax.process_index():
+                continue
+            self.dynamic[device] = jax.device_put(host_leaves, device)
+            key = _cache_key(dynamic, static, options, dtype, chunk_size, device)
+            if key is not None and key in _COMPILED:
+                self.compiled[device] = _COMPILED[key]
+                continue
+            sharding = SingleDeviceSharding(device)
+            abstract_x0 = jax.ShapeDtypeStruct((chunk_size, 2), dtype, sharding=sharding)
+            start = time.perf_counter()
+            self.compiled[device] = jitted.lower(self.dynamic[device], abstract_x0).compile()
+            self.compile_time += time.perf_counter() - start
+            if key is not None:
+                _COMPILED[key] = self.compiled[device]
 
-    def __call__(self, x0: np.ndarray) -> dict[str, np.ndarray]:
-        states = _global_array(np.ascontiguousarray(x0, dtype=self.dtype), self.batch)
-        return _to_host(self.compiled(self.dynamic, states))
+    def __call__(self, chunks: Sequence[np.ndarray]) -> list[dict[str, np.ndarray]]:
+        """The metrics of up to one padded chunk per device, chunk ``j`` on device ``j``."""
+        count = len(chunks)
+        assert 0 < count <= len(self.devices)
+        multiprocess = jax.process_count() > 1
+        # All devices take part in a multi-process gather: those without a chunk redo the last.
+        slots = len(self.devices) if multiprocess else count
+        chunks = [*chunks, *[chunks[-1]] * (slots - count)]
+        outputs = {}
+        for device, states in zip(self.devices[:slots], chunks, strict=True):
+            if device in self.compiled:  # asynchronous dispatch: the devices run concurrently
+                x0 = jax.device_put(np.ascontiguousarray(states, dtype=self.dtype), device)
+                outputs[device] = self.compiled[device](self.dynamic[device], x0)
+        if not multiprocess:
+            return [_to_host(outputs[device]) for device in self.devices[:count]]
+        shape = (len(self.devices) * self.chunk_size,)
+        gathered = _to_host(
+            {
+                name: jax.make_array_from_single_device_arrays(
+                    shape, self.batch, [output[name] for output in outputs.values()]
+                )
+                for name in (*_METRICS, "result")
+            }
+        )
+        size = self.chunk_size
+        return [
+            {name: value[j * size : (j + 1) * size] for name, value in gathered.items()}
+            for j in range(count)
+        ]
 
 
 # ------------------------------------------------------------------------- files and resumption
@@ -395,10 +426,12 @@ def sweep(
     metrics accumulated online, in ``dtype`` (default: the default float type; ``float32``
     casts the system's gains and the states).
 
-    ``chunk_size`` states are computed at once (memory is bounded for any ``n``), sharded over
-    ``devices`` (default: all devices of all processes). With ``out``, each finished chunk is
-    written atomically to ``out/chunks/`` and, at the end, ``out/results.csv``,
-    ``out/results.npz`` and ``out/meta.json``; a sweep restarted with the same ``out`` and
+    ``chunk_size`` states are computed at once on each of ``devices`` (default: all devices of
+    all processes), one chunk per device, so memory is bounded for any ``n``, all devices are
+    busy when there are at least as many chunks as devices, and the results do not depend on
+    the device count. With ``out``, each finished chunk is written atomically to
+    ``out/chunks/`` and, at the end, ``out/results.csv``, ``out/results.npz`` and
+    ``out/meta.json``; a sweep restarted with the same ``out`` and
     configuration continues from the chunks it finds (a different configuration raises
     ``ValueError``). ``config`` is extra JSON-able data recorded in meta.json (e.g. the
     command line). ``progress`` shows a tqdm bar with trajectories per second and ETA.
@@ -473,9 +506,8 @@ def sweep(
         finished = _agree_on_finished(finished, num_chunks)
     resumed_chunks = len(finished)
 
-    padded_size = math.ceil(chunk_size / len(devices)) * len(devices)
     todo = [i for i in range(num_chunks) if i not in finished]
-    runner = _BatchRunner(system, options, dtype, padded_size, devices) if todo else None
+    runner = _BatchRunner(system, options, dtype, chunk_size, devices) if todo else None
     reference = system.reference(options.t0)
     offset = np.array([float(reference.position), float(reference.velocity)])
 
@@ -494,32 +526,43 @@ def sweep(
     run_start = time.perf_counter()
     computed_states = 0
     collected = dict(finished)
+
+    def initial_points(i: int) -> tuple[np.ndarray, np.ndarray]:
+        start, stop = bounds[i]
+        points = sampler.sample(int(seed), np.arange(start, stop), n)
+        if sampler.coordinates == "state":
+            states, errors = points, points - offset
+        else:
+            states, errors = points + offset, points
+        if not np.all(np.isfinite(states)):
+            raise ValueError(
+                f"the {sampler.name()} sampler gave non-finite initial states in chunk {i}"
+            )
+        return states, errors
+
     with bar:
-        for i in todo:
-            start, stop = bounds[i]
-            points = sampler.sample(int(seed), np.arange(start, stop), n)
-            if sampler.coordinates == "state":
-                states, errors = points, points - offset
-            else:
-                states, errors = points + offset, points
-            if not np.all(np.isfinite(states)):
-                raise ValueError(
-                    f"the {sampler.name()} sampler gave non-finite initial states in chunk {i}"
-                )
-            padded = np.concatenate([states, np.repeat(states[-1:], padded_size - len(states), 0)])
+        # One chunk per device at a time; every chunk is padded to chunk_size states.
+        for first in range(0, len(todo), len(devices)):
+            group = todo[first : first + len(devices)]
+            points = [initial_points(i) for i in group]
+            padded = [
+                np.concatenate([states, np.repeat(states[-1:], chunk_size - len(states), 0)])
+                for states, _ in points
+            ]
             assert runner is not None
-            metrics = runner(padded)
-            arrays = {name: value[: stop - start] for name, value in metrics.items()}
-            arrays |= {
-                "initial_states": states,
-                "initial_errors": errors,
-                "bounds": np.array([start, stop]),
-            }
-            if out is not None and is_writer:
-                _write_chunk(chunk_path(i), arrays)
-            collected[i] = arrays
-            computed_states += stop - start
-            bar.update(stop - start)
+            for i, (states, errors), metrics in zip(group, points, runner(padded), strict=True):
+                start, stop = bounds[i]
+                arrays = {name: value[: stop - start] for name, value in metrics.items()}
+                arrays |= {
+                    "initial_states": states,
+                    "initial_errors": errors,
+                    "bounds": np.array([start, stop]),
+                }
+                if out is not None and is_writer:
+                    _write_chunk(chunk_path(i), arrays)
+                collected[i] = arrays
+                computed_states += stop - start
+                bar.update(stop - start)
     run_time = time.perf_counter() - run_start
 
     gathered = {

@@ -56,14 +56,10 @@ def exact_sweep(exact_system):
     return _run_sweep(exact_system)
 
 
-def _same(a: pj.SweepResult, b: pj.SweepResult, *, rtol: float = 0.0) -> None:
-    for name in DISCRETE:
+def _same(a: pj.SweepResult, b: pj.SweepResult) -> None:
+    """Bit for bit equal: every column, the result codes and the divergence times."""
+    for name in (*DISCRETE, *CONTINUOUS, "divergence_time"):
         np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
-    for name in CONTINUOUS:
-        if rtol == 0.0:
-            np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
-        else:
-            np.testing.assert_allclose(getattr(a, name), getattr(b, name), rtol=rtol, atol=0)
 
 
 # ------------------------------------------------------------------------------------- samplers
@@ -248,9 +244,8 @@ def test_sharded_over_four_devices_equals_one_device(exact_sweep, tmp_path):
     assert info == {"devices": 4, "processes": 1}
     sharded = pj.load_sweep(tmp_path)
     assert sharded.meta["device_count"] == 4
-    # Discrete outputs (settling and reaching times, flags, codes) are identical; the
-    # partitioned program rounds a few scalar operations differently (docs/sweeps.md).
-    _same(sharded, exact_sweep, rtol=1e-12)
+    # Bit for bit: every device runs whole chunks with the one-device program (docs/sweeps.md).
+    _same(sharded, exact_sweep)
 
 
 def test_two_processes_through_jax_distributed(exact_sweep, tmp_path):
@@ -263,7 +258,7 @@ def test_two_processes_through_jax_distributed(exact_sweep, tmp_path):
     assert infos == [{"devices": 2, "processes": 2}] * 2
     distributed = pj.load_sweep(tmp_path)
     assert distributed.meta["process_count"] == 2
-    _same(distributed, exact_sweep, rtol=1e-12)
+    _same(distributed, exact_sweep)
 
 
 # ------------------------------------------------------------------------ divergence, files
