@@ -49,6 +49,7 @@ def _setup(args):
     from ptsmc_jax._tune import (
         _RolloutSpec,
         checkpoint_block,
+        resolve_lower_bounds,
         resolve_parameters,
         sample_initial_states,
         step_count,
@@ -57,12 +58,20 @@ def _setup(args):
 
     system = pj.paper_example(args.controller)
     names = resolve_parameters(system, None)
-    u0 = to_unconstrained(names, {k: float(v) for k, v in get_parameters(system).items()})
+    bounds = resolve_lower_bounds(system, names, None)  # what `tune` keeps by default
+    values = {k: float(v) for k, v in get_parameters(system).items()}
+    u0 = to_unconstrained(names, values, bounds)
     config = pj.TuneConfig(batch_size=args.batch, heldout_size=1, seed=args.seed)
     states, _ = sample_initial_states(config)
     steps = step_count(0.0, args.t1, args.dt)
     spec = _RolloutSpec(
-        names, args.t1, args.dt, pj.TuningLoss(), "reverse", checkpoint_block(steps)
+        names,
+        args.t1,
+        args.dt,
+        pj.TuningLoss(),
+        "reverse",
+        checkpoint_block(steps),
+        lower_bounds=tuple(bounds.items()),
     )
     epsilon, smoothing = jnp.asarray(args.epsilon), jnp.asarray(args.friction_smoothing)
     return system, u0, states, spec, epsilon, smoothing, steps

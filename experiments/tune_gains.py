@@ -78,22 +78,32 @@ def table(reports: dict[str, dict], config: TuneGainsConfig) -> str:
         f"with learning rate {tune.learning_rate:g}; epsilon {tune.epsilon_start:g} -> "
         f"{tune.epsilon_end:g}; tuning horizon {tune.t1:g} s at dt = {tune.dt:g}. Evaluation: "
         f"the discontinuous law and plant over {tune.evaluation_t1:g} s at dt = "
-        f"{tune.evaluation_dt:g}; means over the held-out states.",
+        f"{tune.evaluation_dt:g}; means over the held-out states. Lower bounds kept: "
+        + "; ".join(
+            f"{LABELS.get(name, name)} "
+            + (", ".join(f"{k} > {v:.4g}" for k, v in r["stats"]["lower_bounds"].items()) or "none")
+            for name, r in reports.items()
+        )
+        + ".",
         "",
         "| controller | gains | settling time mean / max [s] | unsettled | ITAE | effort "
-        "| chattering | loss (discontinuous) | loss (surrogate, held-out) |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| chattering | chattering estimate C + H (surrogate) | loss (discontinuous) "
+        "| loss (surrogate, held-out) |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for name, report in reports.items():
         discontinuous = report["discontinuous"]
+        smooth = report["surrogate"]["heldout_evaluation"]
         for label in ("before", "after"):
             row = discontinuous[label]
             surrogate = report[f"heldout_loss_{label}"]
+            estimate = smooth[label]["chattering"] + smooth[label]["hidden_chattering"]
             lines.append(
                 f"| {LABELS.get(name, name)} | {'default' if label == 'before' else 'tuned'} "
                 f"| {_number(row['settling_time_mean'])} / {_number(row['settling_time_max'])} "
                 f"| {row['unsettled']} | {_number(row['itae'])} | {_number(row['control_effort'])} "
-                f"| {_number(row['chattering'])} | {_number(row['loss'])} | {_number(surrogate)} |"
+                f"| {_number(row['chattering'])} | {_number(estimate)} | {_number(row['loss'])} "
+                f"| {_number(surrogate)} |"
             )
     lines += ["", "| controller | parameter | default | tuned |", "|---|---|---|---|"]
     for name, report in reports.items():

@@ -97,11 +97,13 @@ from ._sweep import (
     sweep as sweep,
 )
 from ._tune import (
+    LossTerms as LossTerms,
     TrajectoryEvaluation as TrajectoryEvaluation,
     TuneConfig as TuneConfig,
     TuneResult as TuneResult,
     TuningLoss as TuningLoss,
     evaluate_gains as evaluate_gains,
+    resolve_lower_bounds as resolve_lower_bounds,
     smooth_surrogate as smooth_surrogate,
     tune as tune,
 )

@@ -35,24 +35,53 @@ def _positive_float(text: str) -> float:
     return value
 
 
-def parse_loss(text: str) -> dict[str, float]:
-    """``"itae=1,effort=1e-5"`` -> ``{"itae": 1.0, "effort": 1e-5}`` (fields of `TuningLoss`)."""
-    from ._tune import TuningLoss
+_BOOLEANS = {"true": True, "1": True, "yes": True, "false": False, "0": False, "no": False}
 
-    fields = [field.name for field in dataclasses.fields(TuningLoss)]
-    values: dict[str, float] = {}
+
+def _name_values(flag: str, text: str) -> list[tuple[str, str]]:
+    pairs = []
     for item in filter(None, (part.strip() for part in text.split(","))):
         key, sep, value = item.partition("=")
-        key = key.strip()
         if not sep:
-            raise ValueError(f"--loss item {item!r} is not of the form name=value")
+            raise ValueError(f"{flag} item {item!r} is not of the form name=value")
+        pairs.append((key.strip(), value.strip()))
+    return pairs
+
+
+def _number(flag: str, key: str, value: str) -> float:
+    try:
+        return float(value)
+    except ValueError:
+        raise ValueError(f"{flag}: {key} = {value!r} is not a number") from None
+
+
+def parse_loss(text: str) -> dict[str, float | bool]:
+    """``"itae=1,effort=1e-5"`` -> ``{"itae": 1.0, "effort": 1e-5}`` (fields of `TuningLoss`;
+    ``hidden_chattering=false`` for the switch)."""
+    from ._tune import TuningLoss
+
+    fields = {field.name: field.type for field in dataclasses.fields(TuningLoss)}
+    values: dict[str, float | bool] = {}
+    for key, value in _name_values("--loss", text):
         if key not in fields:
-            raise ValueError(f"--loss: unknown loss field {key!r}; allowed: {fields}")
-        try:
-            values[key] = float(value)
-        except ValueError:
-            raise ValueError(f"--loss: {key} = {value!r} is not a number") from None
+            raise ValueError(f"--loss: unknown loss field {key!r}; allowed: {list(fields)}")
+        if fields[key] in (bool, "bool"):
+            if value.lower() not in _BOOLEANS:
+                raise ValueError(f"--loss: {key} = {value!r} is not allowed: use true or false")
+            values[key] = _BOOLEANS[value.lower()]
+        else:
+            values[key] = _number("--loss", key, value)
     return values
+
+
+def parse_lower_bounds(text: str) -> dict[str, float]:
+    """``"K=22.2,xi3=1"`` -> ``{"K": 22.2, "xi3": 1.0}``; ``"none"`` -> ``{}`` (no bounds)."""
+    if text.strip().lower() == "none":
+        return {}
+    return {
+        key: _number("--lower-bounds", key, value)
+        for key, value in _name_values("--lower-bounds", text)
+    }
 
 
 def register(subparsers) -> None:
@@ -82,7 +111,14 @@ def register(subparsers) -> None:
         metavar="NAME=VALUE,...",
         default="",
         help="loss fields: itae, effort, chattering, settling (weights), target_time, "
-        "tolerance, sharpness",
+        "tolerance, sharpness, hidden_chattering (true/false)",
+    )
+    parser.add_argument(
+        "--lower-bounds",
+        metavar="NAME=VALUE,...|none",
+        default=None,
+        help="keep tuned gains above these values (default: the switching gain K or D2 above "
+        "the plant's disturbance bound; 'none': no bounds)",
     )
     parser.add_argument("--config", metavar="FILE", help="TuneConfig as JSON (flags override)")
     parser.add_argument("--t1", type=_positive_float, default=None, help="tuning horizon [s]")
@@ -121,6 +157,8 @@ def build_config(args: argparse.Namespace):
     data |= {key: value for key, value in flags.items() if value is not None}
     if args.parameters is not None:
         data["parameters"] = tuple(n.strip() for n in args.parameters.split(",") if n.strip())
+    if args.lower_bounds is not None:
+        data["lower_bounds"] = parse_lower_bounds(args.lower_bounds)
     loss = dict(data.get("loss") or {}) | parse_loss(args.loss)
     if loss:
         data["loss"] = loss

@@ -30,7 +30,25 @@ class AbstractController(eqx.Module):
 
     Called with the tracking error ``e``, its rate ``e'`` (6), the reference acceleration
     ``xd''``, the approximation ``fhat`` of the unknown ``f`` and the known gain ``g``.
+    Its reaching law ``r(s)`` enters the control as ``-r(s)/g``.
     """
+
+    reaching_law: eqx.AbstractVar[AbstractReachingLaw]
+
+    def hidden_chattering_rate(self, s: ArrayLike, input_gain: ArrayLike, dt: float) -> Array:
+        """Chattering per unit time that the hard ``sign(s)`` would add where this controller's
+        switching function is smooth: ``2 k q(s) / (|g| dt)``.
+
+        ``k`` is the switching gain (``K`` of (25), ``D2`` of (51)), so a flip of
+        ``sign(s)`` moves ``u`` by ``2k/|g|``, and ``q(s)`` is
+        `AbstractSwitching.hard_flip_fraction`, the fraction of steps of length ``dt`` on
+        which it would flip. Zero for the hard sign (its chattering is in ``u``); for
+        ``tanh(s/epsilon)`` it is how the tuning loss sees the chattering of the true law
+        (docs/tuning.md).
+        """
+        law = self.reaching_law
+        flips = law.switching.hard_flip_fraction(s)
+        return 2 * law.switching_gain * flips / (jnp.abs(jnp.asarray(input_gain)) * dt)
 
     @abc.abstractmethod
     def __call__(

@@ -77,6 +77,15 @@ class AbstractSwitching(eqx.Module):
     def __call__(self, s: ArrayLike) -> Array:
         """Return the switching function at ``s``."""
 
+    @abc.abstractmethod
+    def hard_flip_fraction(self, s: ArrayLike) -> Array:
+        """The fraction of explicit-Euler steps on which the hard ``sign(s)`` of (25) would
+        flip, were it in place of this function while the loop holds ``s`` where it is.
+
+        Zero for the hard sign itself (its flips are in its control signal already); what a
+        smooth surrogate uses to estimate the chattering it hides (docs/tuning.md).
+        """
+
 
 class HardSign(AbstractSwitching):
     """``sign(s)``, the discontinuous law of (25). Zero derivative almost everywhere."""
@@ -84,6 +93,10 @@ class HardSign(AbstractSwitching):
     def __call__(self, s: ArrayLike) -> Array:
         """Return ``sign(s)``."""
         return jnp.sign(s)
+
+    def hard_flip_fraction(self, s: ArrayLike) -> Array:
+        """Zero: the hard sign's own flips are in the control it produces."""
+        return jnp.zeros_like(jnp.asarray(s))
 
 
 class SmoothSign(AbstractSwitching):
@@ -100,3 +113,16 @@ class SmoothSign(AbstractSwitching):
     def __call__(self, s: ArrayLike) -> Array:
         """Return ``tanh(s / epsilon)``."""
         return jnp.tanh(jnp.asarray(s) / self.epsilon)
+
+    def hard_flip_fraction(self, s: ArrayLike) -> Array:
+        """``1 - |tanh(s / epsilon)|``.
+
+        Sliding under ``K tanh(s/epsilon)`` against a residual disturbance ``d`` (``|d| < K``),
+        ``s`` rests where ``K tanh(s/epsilon) = d``, so this is ``1 - |d|/K``. The hard law
+        against the same ``d`` with step ``dt`` moves ``s`` by ``(K + |d|) dt`` one way and
+        ``(K - |d|) dt`` the other: one step across zero, ``(K + |d|)/(K - |d|)`` steps back,
+        two flips per cycle of ``2K/(K - |d|)`` steps, i.e. a flip on a fraction
+        ``1 - |d|/K`` of the steps: the same number. Far from ``s = 0`` (reaching) it is
+        ``2 exp(-2|s|/epsilon)``, about zero, as for the hard law.
+        """
+        return 1 - jnp.abs(self(s))

@@ -110,6 +110,20 @@ def controller_name(system: ClosedLoop) -> str:
     raise ValueError(f"no parameter table for controller {type(system.controller).__name__}")
 
 
+#: The name of each controller's switching gain (`AbstractReachingLaw.switching_gain`).
+SWITCHING_GAINS: dict[str, str] = {
+    "ptntsmc": "K",
+    "fixed_time": "D2",
+    "linear": "K",
+    "finite_time": "K",
+}
+
+
+def switching_gain_name(system: ClosedLoop) -> str:
+    """The parameter name of the system's switching gain: ``K`` of (25), ``D2`` of (51)."""
+    return SWITCHING_GAINS[controller_name(system)]
+
+
 def _accessors(system: ClosedLoop) -> dict[str, Accessor]:
     accessors = dict(CONTROLLER_PARAMETERS[controller_name(system)][1])
     for name, field in ADAPTATION_PARAMETERS.items():

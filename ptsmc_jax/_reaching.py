@@ -26,6 +26,12 @@ class AbstractReachingLaw(eqx.Module):
     def __call__(self, s: ArrayLike) -> Array:
         """The reaching term ``r(s)``."""
 
+    @property
+    @abc.abstractmethod
+    def switching_gain(self) -> Array:
+        """The gain of the switching term (``K`` of (25), ``D2`` of (51)): what must exceed
+        the bound on approximation error plus disturbance, (39)-(40)."""
+
 
 class PredefinedTimeReachingLaw(AbstractReachingLaw):
     """``r(s) = phi(s; T2, eta2) + K sign(s)`` (25).
@@ -52,6 +58,11 @@ class PredefinedTimeReachingLaw(AbstractReachingLaw):
         """``phi(s; T2, eta2) + K sign(s)`` (25)."""
         phi = predefined_time_law(s, T=self.T2, eta=self.eta2, alpha=self.alpha, beta=self.beta)
         return phi + self.K * self.switching(s)
+
+    @property
+    def switching_gain(self) -> Array:
+        """``K`` of (25)."""
+        return self.K
 
 
 class FixedTimeReachingLaw(AbstractReachingLaw):
@@ -85,6 +96,11 @@ class FixedTimeReachingLaw(AbstractReachingLaw):
             + self.D2 * self.switching(s)
         )
 
+    @property
+    def switching_gain(self) -> Array:
+        """``D2`` of (51)."""
+        return self.D2
+
 
 class ConstantRateReachingLaw(AbstractReachingLaw):
     """``r(s) = k s + K sign(s)``: the conventional exponential reaching law."""
@@ -100,3 +116,8 @@ class ConstantRateReachingLaw(AbstractReachingLaw):
     def __call__(self, s: ArrayLike) -> Array:
         """``k s + K sign(s)``."""
         return self.rate * s + self.K * self.switching(s)
+
+    @property
+    def switching_gain(self) -> Array:
+        """``K``."""
+        return self.K

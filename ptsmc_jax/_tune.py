@@ -45,6 +45,7 @@ from ._params import (
     get_parameters,
     parameter_names,
     save_parameters,
+    switching_gain_name,
     with_parameters,
 )
 from ._validation import check_interval, check_nonnegative, check_positive
@@ -120,21 +121,57 @@ PARAMETER_CONSTRAINTS: dict[str, Constraint] = {
 }
 
 
-def parameter_constraint(name: str) -> Constraint:
-    """The `Constraint` that keeps parameter ``name`` valid (positive unless listed)."""
-    return PARAMETER_CONSTRAINTS.get(name, POSITIVE)
+def above(bound: float) -> Constraint:
+    """Gains above ``bound``: ``b + exp(30 tanh(u/30))`` with ``b = bound (1 + 1e-6)``, for a
+    gain that a stability condition keeps above ``bound`` (`TuneConfig.lower_bounds`).
+
+    The relative margin keeps the value strictly above ``bound`` in float32 too, where
+    ``bound + exp(-30)`` rounds to ``bound``.
+    """
+    floor = bound * (1 + INTERVAL_MARGIN)
+    return Constraint(
+        lambda u: floor + _positive_forward(u),
+        lambda value: _positive_inverse(value - floor),
+        f"({bound:.6g}, {bound:.6g} + 1e13), log(value - {bound:.6g})-parametrised",
+    )
 
 
-def to_constrained(names: Sequence[str], u: Float[Array, " n"]) -> dict[str, Array]:
+def parameter_constraint(name: str, lower_bound: float | None = None) -> Constraint:
+    """The `Constraint` that keeps parameter ``name`` valid (positive unless listed), above
+    ``lower_bound`` if one is given (positive gains only)."""
+    if lower_bound is None:
+        return PARAMETER_CONSTRAINTS.get(name, POSITIVE)
+    if name in PARAMETER_CONSTRAINTS:
+        raise ValueError(
+            f"lower bound for {name!r} is not allowed: {name} lies in "
+            f"{PARAMETER_CONSTRAINTS[name].allowed}; only positive gains take a lower bound"
+        )
+    return above(lower_bound)
+
+
+def to_constrained(
+    names: Sequence[str],
+    u: Float[Array, " n"],
+    lower_bounds: Mapping[str, float] | None = None,
+) -> dict[str, Array]:
     """Map the unconstrained vector ``u`` to named gains, entry ``i`` to ``names[i]``."""
-    return {name: parameter_constraint(name).to_constrained(u[i]) for i, name in enumerate(names)}
+    bounds = {} if lower_bounds is None else lower_bounds
+    return {
+        name: parameter_constraint(name, bounds.get(name)).to_constrained(u[i])
+        for i, name in enumerate(names)
+    }
 
 
-def to_unconstrained(names: Sequence[str], values: Mapping[str, ArrayLike]) -> Array:
+def to_unconstrained(
+    names: Sequence[str],
+    values: Mapping[str, ArrayLike],
+    lower_bounds: Mapping[str, float] | None = None,
+) -> Array:
     """Inverse of `to_constrained`; raises ``ValueError`` for a value outside its set."""
+    bounds = {} if lower_bounds is None else lower_bounds
     entries = []
     for name in names:
-        constraint = parameter_constraint(name)
+        constraint = parameter_constraint(name, bounds.get(name))
         value = np.asarray(values[name], dtype=float)
         u = np.asarray(constraint.to_unconstrained(jnp.asarray(value, dtype=float)))
         if value.shape != () or not np.isfinite(u):
@@ -144,6 +181,37 @@ def to_unconstrained(names: Sequence[str], values: Mapping[str, ArrayLike]) -> A
             )
         entries.append(u)
     return jnp.asarray(np.stack(entries) if entries else np.zeros((0,)), dtype=float)
+
+
+def resolve_lower_bounds(
+    system: ClosedLoop, names: Sequence[str], lower_bounds: Mapping[str, float] | None
+) -> dict[str, float]:
+    """The lower bounds `tune` keeps for the tuned ``names``.
+
+    ``None`` (the default of `TuneConfig`): the switching gain (``K`` of (25), ``D2`` of
+    (51)) stays above the plant's disturbance bound ``ell`` of Assumption 1
+    (``disturbance_bound``, 22.2 for the arm with friction), the least that (39)-(40) ask
+    of it, if it is tuned and ``ell`` is positive and finite. A mapping names the bounds
+    (``{}``: none); each name must be tuned, each bound finite and >= 0.
+    """
+    if lower_bounds is None:
+        name = switching_gain_name(system)
+        ell = float(system.plant.disturbance_bound())
+        if name in names and 0 < ell < math.inf:
+            return {name: ell}
+        return {}
+    bounds = {}
+    for name, bound in lower_bounds.items():
+        if name not in names:
+            raise ValueError(
+                f"lower bound given for {name!r}, which is not tuned; tuned: {list(names)}"
+            )
+        check_nonnegative(f"lower bound of {name}", bound)
+        if not math.isfinite(float(bound)):
+            raise ValueError(f"lower bound of {name} = {bound!r} is not allowed: it must be finite")
+        parameter_constraint(name, float(bound))
+        bounds[name] = float(bound)
+    return bounds
 
 
 def resolve_parameters(system: ClosedLoop, parameters: Sequence[str] | None) -> tuple[str, ...]:
@@ -181,22 +249,31 @@ def resolve_parameters(system: ClosedLoop, parameters: Sequence[str] | None) -> 
 
 
 class LossTerms(NamedTuple):
-    """The four per-trajectory terms of the tuning loss (docs/tuning.md)."""
+    """The per-trajectory terms of the tuning loss (docs/tuning.md).
+
+    ``hidden_chattering`` is the chattering the hard ``sign(s)`` would add where the loop's
+    switching function is smooth (`AbstractController.hidden_chattering_rate`): zero for the
+    discontinuous loop, the surrogate's estimate of what it does not show otherwise.
+    """
 
     itae: Array
     effort: Array
     chattering: Array
     late_settling: Array
+    hidden_chattering: Array
 
 
 @dataclasses.dataclass(frozen=True)
 class TuningLoss:
     """The tuning loss: a batch mean over initial states ``x0_b`` of
 
-        J_b = w_itae ITAE_b + w_effort E_b + w_chattering C_b + w_settling P_b
+        J_b = w_itae ITAE_b + w_effort E_b + w_chattering (C_b + H_b) + w_settling P_b
 
     with ``ITAE = int t |e| dt``, ``E = int u^2 dt``, ``C = sum_k |u_k - u_(k-1)|`` (SPEC
-    section 7) and the smooth late-settling penalty
+    section 7), ``H = int 2 k q(s) / (|g| dt) dt`` the chattering the hard ``sign(s)`` would
+    add where the switching function is smooth (zero for the discontinuous loop; ``k`` the
+    switching gain, ``q`` `AbstractSwitching.hard_flip_fraction`; ``hidden_chattering =
+    False`` leaves it out) and the smooth late-settling penalty
 
         P = (1/tol) int_{t > target_time} tau softplus((|e| - tol) / tau) dt,  tau = tol/sharpness
 
@@ -214,10 +291,16 @@ class TuningLoss:
     target_time: float = 0.2
     tolerance: float = 1e-2
     sharpness: float = 10.0
+    hidden_chattering: bool = True
 
     def __post_init__(self):
         for name in ("itae", "effort", "chattering", "settling", "target_time"):
             check_nonnegative(name, getattr(self, name))
+        if not isinstance(self.hidden_chattering, bool):
+            raise ValueError(
+                f"hidden_chattering = {self.hidden_chattering!r} is not allowed: it must be "
+                "true or false"
+            )
         check_positive("tolerance", self.tolerance)
         check_positive("sharpness", self.sharpness)
 
@@ -230,10 +313,13 @@ class TuningLoss:
 
     def combine(self, terms: LossTerms) -> Array:
         """``J_b`` from the per-trajectory terms."""
+        chattering = terms.chattering
+        if self.hidden_chattering:
+            chattering = chattering + terms.hidden_chattering
         return (
             self.itae * terms.itae
             + self.effort * terms.effort
-            + self.chattering * terms.chattering
+            + self.chattering * chattering
             + self.settling * terms.late_settling
         )
 
@@ -302,6 +388,7 @@ class TrajectoryEvaluation(eqx.Module):
             "itae": float(np.mean(np.asarray(self.terms.itae))),
             "control_effort": float(np.mean(np.asarray(self.terms.effort))),
             "chattering": float(np.mean(np.asarray(self.terms.chattering))),
+            "hidden_chattering": float(np.mean(np.asarray(self.terms.hidden_chattering))),
             "late_settling": float(np.mean(np.asarray(self.terms.late_settling))),
             "diverged": int(np.sum(np.asarray(self.diverged))),
             "states": int(settling.size),
@@ -324,8 +411,8 @@ def _trajectory(
 ) -> tuple[LossTerms, Metrics, Array]:
     """Loss terms, SPEC section 7 metrics (only if ``with_metrics``) and the divergence flag.
 
-    The four integrals of the loss ride along as extra state components, fed by the one
-    evaluation of the loop per step that the vector field makes anyway; a fifth component
+    The five integrals of the loss ride along as extra state components, fed by the one
+    evaluation of the loop per step that the vector field makes anyway; a sixth component
     holds the previous sample's ``u`` (explicit Euler, the engine's solver: a component with
     derivative ``(u - v)/dt`` steps to ``v = u``), so the total variation needs no second
     evaluation either. Without metrics, ``integrate`` observes nothing: the gradient pass
@@ -334,25 +421,27 @@ def _trajectory(
     afterwards from the first and last samples, so the terms equal the metrics' definitions.
     """
 
-    def integrands(t, observation, previous):
-        e, u = observation.tracking_error, observation.control
+    def integrands(t, state, observation, previous):
+        e, u, s = observation.tracking_error, observation.control, observation.sliding
+        gain = system.plant.input_gain(state.plant)
         return jnp.stack(
             [
                 t * jnp.abs(e),
                 u * u,
                 jnp.where(t > 0, jnp.abs(u - previous), jnp.zeros_like(u)) / dt,
                 loss.late_settling_rate(t, e),
+                system.controller.hidden_chattering_rate(s, gain, dt),
                 (u - previous) / dt,
             ]
         )
 
     def vector_field(t, y, args):
         derivative, observation = system.evaluate(t, y[0])
-        return derivative, integrands(t, observation, y[1][4])
+        return derivative, integrands(t, y[0], observation, y[1][5])
 
     observe = (lambda t, y: system.observe(t, y[0])) if with_metrics else _zero_observation
     state0 = system.initial_state(x0)
-    y0 = (state0, jnp.zeros((5,), x0.dtype))
+    y0 = (state0, jnp.zeros((6,), x0.dtype))
     rollout = integrate(
         vector_field,
         observe,
@@ -366,13 +455,17 @@ def _trajectory(
     )
     final_state, sums = rollout.final_state
     zero = jnp.zeros((), x0.dtype)
-    first = integrands(zero, system.observe(zero, state0), zero)
-    last = integrands(zero + t1, system.observe(zero + t1, final_state), sums[4])
-    trapezoid = sums[:4] + 0.5 * dt * (last[:4] - first[:4])
+    first = integrands(zero, state0, system.observe(zero, state0), zero)
+    last = integrands(zero + t1, final_state, system.observe(zero + t1, final_state), sums[5])
+    trapezoid = sums[:5] + 0.5 * dt * (last[:5] - first[:5])
     # The last sample's jump |u_N - u_(N-1)| has no step after it; add it in full.
     chattering = sums[2] + dt * last[2]
     terms = LossTerms(
-        itae=trapezoid[0], effort=trapezoid[1], chattering=chattering, late_settling=trapezoid[3]
+        itae=trapezoid[0],
+        effort=trapezoid[1],
+        chattering=chattering,
+        late_settling=trapezoid[3],
+        hidden_chattering=trapezoid[4],
     )
     return terms, rollout.metrics, rollout.metrics.diverged
 
@@ -435,6 +528,7 @@ class _RolloutSpec(NamedTuple):
     block: int
     spike_factor: float | None = 100.0
     smooth: bool = True  # False differentiates the discontinuous loop (for comparison only)
+    lower_bounds: tuple[tuple[str, float], ...] = ()
 
 
 def _state_loss(
@@ -447,7 +541,7 @@ def _state_loss(
     block: int | None,
 ) -> Array:
     """``J_b`` of one initial state for the unconstrained parameters ``u`` (NaN if diverged)."""
-    tuned = with_parameters(system, to_constrained(spec.names, u))
+    tuned = with_parameters(system, to_constrained(spec.names, u, dict(spec.lower_bounds)))
     surrogate = smooth_surrogate(tuned, epsilon, friction_smoothing) if spec.smooth else tuned
     terms, _, diverged = _trajectory(surrogate, x0, spec.t1, spec.dt, spec.loss, block, False)
     # A diverged rollout stops accumulating its loss terms, which would *lower* its loss: make
@@ -535,11 +629,15 @@ class TuneConfig:
     A training state whose gradient norm exceeds ``spike_factor`` times the batch median is
     left out of that step's gradient (``None``: never; history column ``dropped``); a step
     with a non-finite loss (a diverged rollout) is skipped.
+    ``lower_bounds``: gains kept above a bound by their reparametrisation
+    (`resolve_lower_bounds`; default: the switching gain above the plant's disturbance
+    bound, ``{}``: none).
     Evaluation: the true discontinuous loop over ``[0, evaluation_t1]`` with
     ``evaluation_dt``, on the held-out states, before and after.
     """
 
     parameters: tuple[str, ...] | None = None
+    lower_bounds: Mapping[str, float] | None = None
     steps: int = 100
     batch_size: int = 8
     heldout_size: int = 32
@@ -571,6 +669,20 @@ class TuneConfig:
         check_nonnegative("seed", self.seed)
         if self.parameters is not None:
             object.__setattr__(self, "parameters", tuple(self.parameters))
+        if self.lower_bounds is not None:
+            if not isinstance(self.lower_bounds, Mapping):
+                raise ValueError(
+                    f"lower_bounds = {self.lower_bounds!r} is not allowed: it must map "
+                    "parameter names to numbers"
+                )
+            bounds = {}
+            for name, bound in self.lower_bounds.items():
+                if isinstance(bound, bool) or not isinstance(bound, int | float | np.number):
+                    raise ValueError(
+                        f"lower bound of {name} = {bound!r} is not allowed: it must be a number"
+                    )
+                bounds[str(name)] = float(bound)
+            object.__setattr__(self, "lower_bounds", bounds)
         lower, upper = (
             np.asarray(self.initial_box[0], float),
             np.asarray(self.initial_box[1], float),
@@ -667,7 +779,10 @@ class TuneResult:
     last row at the final gains. ``train_loss_*`` and ``heldout_loss_*``: the surrogate loss
     at ``epsilon_end`` before/after.
     ``evaluation``: the discontinuous loop on the held-out states, ``"before"`` and
-    ``"after"`` (`TrajectoryEvaluation.summary`). ``stats``: timings and skipped steps.
+    ``"after"`` (`TrajectoryEvaluation.summary`); ``surrogate_evaluation`` the same for the
+    smooth surrogate at ``epsilon_end`` (its ``chattering + hidden_chattering`` is its
+    estimate of the discontinuous loop's ``chattering``). ``stats``: timings, skipped steps,
+    the lower bounds kept.
     """
 
     system: ClosedLoop
@@ -680,6 +795,7 @@ class TuneResult:
     heldout_loss_before: float
     heldout_loss_after: float
     evaluation: dict[str, dict[str, Any]]
+    surrogate_evaluation: dict[str, dict[str, Any]]
     stats: dict[str, Any]
     config: TuneConfig
 
@@ -700,6 +816,11 @@ class TuneResult:
                 "friction_smoothing": config.friction_smoothing,
                 "t1": config.t1,
                 "dt": config.dt,
+                "heldout_evaluation": {
+                    "t1": config.evaluation_t1,
+                    "dt": config.evaluation_dt,
+                    **self.surrogate_evaluation,
+                },
             },
             "discontinuous": {
                 "t1": config.evaluation_t1,
@@ -743,9 +864,10 @@ def tune(
     if isinstance(system, str):
         system = paper_example(system)
     names = resolve_parameters(system, config.parameters)
+    bounds = resolve_lower_bounds(system, names, config.lower_bounds)
     name = controller_name(system)
     initial_values = {key: float(value) for key, value in get_parameters(system).items()}
-    u = to_unconstrained(names, initial_values)
+    u = to_unconstrained(names, initial_values, bounds)
     train_states, heldout_states = sample_initial_states(config)
     num_steps = step_count(0.0, config.t1, config.dt)
     block = config.checkpoint_every or checkpoint_block(num_steps)
@@ -757,6 +879,7 @@ def tune(
         config.gradient,
         block,
         None if config.spike_factor is None else float(config.spike_factor),
+        lower_bounds=tuple(bounds.items()),
     )
     schedule = config.epsilon_schedule() if epsilon_schedule is None else epsilon_schedule
     transformation = OPTIMIZERS[config.optimizer](config.learning_rate)
@@ -777,7 +900,7 @@ def tune(
         history["gradient_norm"].append(norm)
         history["epsilon"].append(epsilon)
         history["skipped"].append(float(skipped))
-        for key, parameter in to_constrained(names, u).items():
+        for key, parameter in to_constrained(names, u, bounds).items():
             history[key].append(float(parameter))
 
     step_times = []
@@ -802,7 +925,7 @@ def tune(
         updates, state = transformation.update(gradient, state, u)
         u = jnp.asarray(optax.apply_updates(u, updates))
         if callback is not None:
-            current = {key: float(v) for key, v in to_constrained(names, u).items()}
+            current = {key: float(v) for key, v in to_constrained(names, u, bounds).items()}
             callback(step, float(value), current)
 
     epsilon_end = config.epsilon_end
@@ -814,23 +937,29 @@ def tune(
     final_norm = float(jnp.linalg.norm(final_gradient))
     record(config.steps, epsilon_end, final_value, final_norm, False, int(final_dropped))
 
-    u0 = to_unconstrained(names, initial_values)
+    u0 = to_unconstrained(names, initial_values, bounds)
     end = jnp.asarray(epsilon_end, dtype=float)
 
     def surrogate_loss(vector, states):
         return float(_loss_value(vector, end, smoothing, system, states, spec))
 
-    tuned_values = {key: float(v) for key, v in to_constrained(names, u).items()}
+    tuned_values = {key: float(v) for key, v in to_constrained(names, u, bounds).items()}
     tuned = with_parameters(system, tuned_values)
-    evaluation = {
-        label: evaluate_gains(
+
+    def held_out(candidate: ClosedLoop) -> dict[str, Any]:
+        return evaluate_gains(
             candidate,
             heldout_states,
             t1=config.evaluation_t1,
             dt=config.evaluation_dt,
             loss=config.loss,
         ).summary()
-        for label, candidate in (("before", system), ("after", tuned))
+
+    candidates = (("before", system), ("after", tuned))
+    evaluation = {label: held_out(candidate) for label, candidate in candidates}
+    surrogate_evaluation = {
+        label: held_out(smooth_surrogate(candidate, end, smoothing))
+        for label, candidate in candidates
     }
     stats = {
         "gradient": config.gradient,
@@ -839,6 +968,7 @@ def tune(
         "first_step_seconds": compile_time,
         "mean_step_seconds": float(np.mean(step_times)) if step_times else None,
         "skipped_steps": int(skipped_steps),
+        "lower_bounds": bounds,
         "dropped_state_gradients": int(sum(history["dropped"][:-1])),
     }
     return TuneResult(
@@ -852,6 +982,7 @@ def tune(
         heldout_loss_before=surrogate_loss(u0, heldout_states),
         heldout_loss_after=surrogate_loss(u, heldout_states),
         evaluation=evaluation,
+        surrogate_evaluation=surrogate_evaluation,
         stats=stats,
         config=config,
     )

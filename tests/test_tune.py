@@ -21,6 +21,7 @@ from ptsmc_jax._tune import (
     _RolloutSpec,
     checkpoint_block,
     read_history,
+    resolve_lower_bounds,
     resolve_parameters,
     sample_initial_states,
     save_tuning,
@@ -54,7 +55,10 @@ def _spec(system, gradient: str) -> _RolloutSpec:
     names = resolve_parameters(system, None)
     steps = round(CONFIG.t1 / CONFIG.dt)
     block = checkpoint_block(steps)
-    return _RolloutSpec(names, CONFIG.t1, CONFIG.dt, CONFIG.loss, gradient, block, 100.0)
+    bounds = tuple(resolve_lower_bounds(system, names, None).items())
+    return _RolloutSpec(
+        names, CONFIG.t1, CONFIG.dt, CONFIG.loss, gradient, block, 100.0, lower_bounds=bounds
+    )
 
 
 def test_gradient_matches_central_finite_differences(result):
@@ -62,7 +66,9 @@ def test_gradient_matches_central_finite_differences(result):
     assert jax.config.read("jax_enable_x64")
     system = pj.paper_example("ptntsmc")
     spec = _spec(system, "reverse")
-    u0 = to_unconstrained(spec.names, {k: float(v) for k, v in get_parameters(system).items()})
+    assert dict(spec.lower_bounds).keys() == {"K"}  # the bounded reparametrisation is checked too
+    values = {k: float(v) for k, v in get_parameters(system).items()}
+    u0 = to_unconstrained(spec.names, values, dict(spec.lower_bounds))
     states, _ = sample_initial_states(CONFIG)
     epsilon, smoothing = jnp.asarray(0.1), jnp.asarray(0.025)
     _, reverse, dropped = _loss_and_gradient(u0, epsilon, smoothing, system, states, spec)
@@ -92,14 +98,15 @@ def test_gradient_matches_central_finite_differences(result):
 @pytest.mark.parametrize("dtype", [jnp.float32, jnp.float64])
 def test_constraints_hold_after_any_number_of_steps(dtype):
     names = ("K", "eta1", "eta2", "alpha", "lambda1", "lambda4")
-    allowed = {"eta1": (0.0, 1.0), "eta2": (0.0, 1.0)}
+    bounds = {"K": 22.5}
+    allowed = {"eta1": (0.0, 1.0), "eta2": (0.0, 1.0), "K": (22.5, np.inf)}
 
     def check(u):
-        for name, value in to_constrained(names, u).items():
+        for name, value in to_constrained(names, u, bounds).items():
             lower, upper = allowed.get(name, (0.0, np.inf))
             assert np.isfinite(value) and lower < value < upper, (name, value)
         # The constructors accept them: the same checks `with_parameters` runs.
-        values = {k: float(v) for k, v in to_constrained(names, u).items()}
+        values = {k: float(v) for k, v in to_constrained(names, u, bounds).items()}
         with_parameters(pj.paper_example("ptntsmc"), values)
 
     for extreme in (-1e30, -1e3, -40.0, 40.0, 1e3, 1e30):
@@ -121,7 +128,10 @@ def test_tuning_keeps_constraints_and_records_history(result):
     for name, values in result.history.items():
         assert np.all(np.isfinite(values)), name
     assert np.all((result.history["eta1"] > 0) & (result.history["eta1"] < 1))
-    assert np.all(result.history["K"] > 0)
+    # K stays above the arm's disturbance bound (Assumption 1), the default lower bound.
+    bound = float(pj.paper_example().plant.disturbance_bound())
+    assert result.stats["lower_bounds"] == {"K": bound}
+    assert np.all(result.history["K"] > bound)
     assert result.system.controller.surface.T1 == 0.5  # predefined, never tuned
 
 
@@ -134,6 +144,9 @@ def test_short_tuning_run_lowers_heldout_loss(result):
         assert summary["states"] == CONFIG.heldout_size and summary["diverged"] == 0
         for key in ("settling_time_mean", "itae", "control_effort", "chattering"):
             assert np.isfinite(summary[key])
+        # The hard law's chattering is in its control; only the surrogate estimates a hidden one.
+        assert summary["hidden_chattering"] == 0
+        assert result.surrogate_evaluation[label]["hidden_chattering"] > 0
 
 
 def test_params_json_round_trips_into_simulate(result, tmp_path):
@@ -201,6 +214,12 @@ def test_bad_input_raises_clear_errors(tmp_path, capsys):
     assert "kappa" in capsys.readouterr().err
     assert cli.main(["tune", "--loss", "itae=1,speed=2", "--out", out]) == 2
     assert "speed" in capsys.readouterr().err
+    assert cli.main(["tune", "--loss", "hidden_chattering=maybe", "--out", out]) == 2
+    assert "hidden_chattering" in capsys.readouterr().err
+    assert cli.main(["tune", "--lower-bounds", "K=abc", "--out", out]) == 2
+    assert "K" in capsys.readouterr().err
+    assert cli.main(["tune", "--lower-bounds", "eta1=0.1", "--out", out]) == 2
+    assert "eta1" in capsys.readouterr().err
     with pytest.raises(SystemExit) as exit_info:
         cli.main(["tune", "--steps", "-3", "--out", out])
     assert exit_info.value.code == 2
@@ -223,3 +242,65 @@ def test_checkpoint_block_is_the_divisor_nearest_the_square_root():
     assert checkpoint_block(20_000) in (125, 160)
     assert checkpoint_block(7) == 1
     assert 300 % checkpoint_block(300) == 0
+
+
+def test_lower_bounds_default_to_the_disturbance_bound_and_are_checked():
+    pt, ft = pj.paper_example("ptntsmc"), pj.paper_example("fixed_time")
+    ell = float(pt.plant.disturbance_bound())
+    assert ell == pytest.approx(1 / (1.5 * 0.3**2 / 3))  # max(Fc, Fs) / I = 1 / I
+    assert resolve_lower_bounds(pt, ("K", "eta1"), None) == {"K": ell}
+    assert resolve_lower_bounds(ft, ("D2", "xi1"), None) == {"D2": ell}
+    assert resolve_lower_bounds(pt, ("eta1",), None) == {}  # K not tuned
+    assert resolve_lower_bounds(pj.paper_example(friction=False), ("K",), None) == {}
+    assert resolve_lower_bounds(pt, ("K",), {}) == {}
+    with pytest.raises(ValueError, match="'lambda1', which is not tuned"):
+        resolve_lower_bounds(pt, ("K",), {"lambda1": 1.0})
+    with pytest.raises(ValueError, match="lower bound for 'eta1' is not allowed"):
+        resolve_lower_bounds(pt, ("eta1",), {"eta1": 0.1})
+    with pytest.raises(ValueError, match="lower bound of K"):
+        resolve_lower_bounds(pt, ("K",), {"K": -1.0})
+    with pytest.raises(ValueError, match="lower_bounds"):
+        pj.TuneConfig(lower_bounds=[("K", 1.0)])  # pyright: ignore[reportArgumentType]
+    # A start below the bound cannot be tuned: the message names the gain and the set.
+    weak = with_parameters(pt, {"K": 20.0})
+    with pytest.raises(ValueError, match=r"K = .*20.* must lie in \(22.2"):
+        pj.tune(weak, config=CONFIG)
+    # ... unless the bound is lowered or removed.
+    u = to_unconstrained(("K",), {"K": 20.0}, {"K": 10.0})
+    assert float(to_constrained(("K",), u, {"K": 10.0})["K"]) == pytest.approx(20.0)
+
+
+@pytest.mark.parametrize("ratio", [0.0, 0.3, 0.55, 0.8])
+def test_hard_flip_fraction_matches_discrete_sliding(ratio):
+    # Explicit Euler of s' = d - K sign(s): the fraction of steps on which sign(s) flips,
+    # against the surrogate's 1 - |tanh(s*/epsilon)| at its rest point K tanh(s*/eps) = d.
+    K, dt, epsilon, steps = 30.0, 1e-4, 0.03, 20_000
+    d = ratio * K
+    s, signs = 0.01, []
+    for _ in range(steps):
+        signs.append(np.sign(s))
+        s += dt * (d - K * np.sign(s))
+    tail = np.asarray(signs[steps // 2 :])
+    flips = np.mean(tail[1:] != tail[:-1])
+    rest = epsilon * np.arctanh(ratio)
+    predicted = float(pj.SmoothSign(epsilon).hard_flip_fraction(rest))
+    assert predicted == pytest.approx(1 - ratio, abs=1e-12)
+    assert flips == pytest.approx(predicted, abs=2e-3)
+    assert float(pj.HardSign().hard_flip_fraction(rest)) == 0.0
+
+
+def test_hidden_chattering_is_what_a_flip_of_the_switching_term_costs():
+    # 2 k q(s) / (|g| dt): k = K of (25) or D2 of (51), a flip moves u by 2k/|g|.
+    for name, gain in (("ptntsmc", "K"), ("fixed_time", "D2"), ("finite_time", "K")):
+        system = pj.smooth_surrogate(pj.paper_example(name), 0.05)
+        k = float(get_parameters(system)[gain])
+        g, dt = 22.2, 1e-4
+        rate = system.controller.hidden_chattering_rate(0.0, -g, dt)
+        assert float(rate) == pytest.approx(2 * k / (g * dt))
+        hard = pj.paper_example(name).controller.hidden_chattering_rate(0.0, g, dt)
+        assert float(hard) == 0.0
+    loss = pj.TuningLoss()
+    terms = pj.LossTerms(*(jnp.asarray(v) for v in (0.0, 0.0, 1.0, 0.0, 2.0)))
+    assert float(loss.combine(terms)) == pytest.approx(3 * loss.chattering)
+    off = pj.TuningLoss(hidden_chattering=False)
+    assert float(off.combine(terms)) == pytest.approx(loss.chattering)
