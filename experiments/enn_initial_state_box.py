@@ -60,6 +60,7 @@ def largest_square(ok: np.ndarray, centre: tuple[int, int]) -> int:
 
 def main() -> None:
     """Run the grid, write the figure, the table and the raw results."""
+    assert __doc__ is not None
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--n", type=int, default=BoxConfig.n)
     parser.add_argument("--t1", type=float, default=BoxConfig.t1)
@@ -104,6 +105,7 @@ def main() -> None:
     np.savez(out / "settling_times.npz", x1=x1, x2=x2, settling=settling, diverged=diverged)
 
     import matplotlib.pyplot as plt
+    from matplotlib.patches import Rectangle
 
     fig, ax = plt.subplots(figsize=(6.4, 4.8), layout="constrained")
     shown = np.where(np.isfinite(settling), settling, np.nan)
@@ -113,7 +115,7 @@ def main() -> None:
         bad = np.argwhere(~ok)
         ax.plot(x1[bad[:, 0]], x2[bad[:, 1]], "rx", ms=4, label="not settled within T1 + T2")
     ax.add_patch(
-        plt.Rectangle(
+        Rectangle(
             (box_x1[0], box_x2[0]),
             box_x1[1] - box_x1[0],
             box_x2[1] - box_x2[0],

@@ -16,6 +16,7 @@ import jax
 
 jax.config.update("jax_enable_x64", True)
 
+import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 import ptsmc_jax as pt  # noqa: E402
@@ -32,7 +33,7 @@ def main() -> None:
     s, u = np.asarray(hard.sliding_variable), np.asarray(hard.inputs)
     flips = np.sign(s[1:]) != np.sign(s[:-1])
     k = float(system.controller.reaching_law.switching_gain)
-    g = float(system.plant.input_gain(np.zeros(2)))
+    g = float(system.plant.input_gain(jnp.zeros(2)))
     jumps = np.abs(np.diff(u)) / (2 * k / abs(g))
     surrogates = {}
     for epsilon in (0.03, 0.01):

@@ -44,7 +44,9 @@ def main() -> None:
         )
         label = "printed W' = +lambda2 g s" if printed else "consistent W' = -lambda2 g s"
         plotting.error_plot(response, ax=axes[0], label=label)
-        w_norm = np.max(np.abs(np.asarray(response.approximator.orbitofrontal_weights)), axis=1)
+        approximator = response.approximator
+        assert isinstance(approximator, pt.EmotionalNN)
+        w_norm = np.max(np.abs(np.asarray(approximator.orbitofrontal_weights)), axis=1)
         axes[1].semilogy(np.asarray(response.time), w_norm, label=label)
         late = np.asarray(response.time) > 1.0
         settling = float(response.metrics.settling_time)

@@ -36,6 +36,8 @@ import jax
 jax.config.update("jax_enable_x64", True)
 
 import numpy as np  # noqa: E402
+from matplotlib.axes import Axes  # noqa: E402
+from matplotlib.figure import Figure  # noqa: E402
 
 import ptsmc_jax as pt  # noqa: E402
 from ptsmc_jax.plotting import (  # noqa: E402
@@ -150,35 +152,37 @@ def markdown_table(table: list[dict], config: SettlingSweepConfig) -> str:
 def figure(results: dict[str, pt.SweepResult], config: SettlingSweepConfig) -> None:
     """The headline figure: four controllers, the bound and the closed form."""
     first = next(iter(results.values()))
-    handle = None
+    ax = None
     for name, result in results.items():
         handle = settling_time_plot(
             result,
-            ax=None if handle is None else handle.axes,
+            ax=ax,
             label=LABELS[name],
             bound=False,
             color=COLOURS[name],
             s=4,
         )
-    assert handle is not None
-    ax = handle.axes
+        ax = handle.axes
+        assert isinstance(ax, Axes)
+    assert ax is not None
     low, high = config.closed_form_range
     initial_error = np.logspace(math.log10(low), math.log10(high), 400)
-    ptntsmc = pt.ptntsmc()
+    surface = pt.ptntsmc().surface
+    assert isinstance(surface, pt.PredefinedTimeSurface)
     sliding_phase_settling_plot(
         initial_error,
-        T=float(ptntsmc.surface.T1),
-        eta=float(ptntsmc.surface.eta1),
-        alpha=float(ptntsmc.surface.alpha),
-        beta=float(ptntsmc.surface.beta),
+        T=float(surface.T1),
+        eta=float(surface.eta1),
+        alpha=float(surface.alpha),
+        beta=float(surface.beta),
         ax=ax,
         label="closed form on s = 0: $t^*(|e(0)|)$, SPEC 2",
     )
     # The sweeps measure entry into the band |e| < tolerance, which on s = 0 takes
     # t*(e0) - t*(tolerance): the curve the PT-NTSMC's largest errors approach.
     outside = initial_error[initial_error > config.tolerance]
-    law = {name: float(getattr(ptntsmc.surface, name)) for name in ("alpha", "beta")}
-    law |= {"T": float(ptntsmc.surface.T1), "eta": float(ptntsmc.surface.eta1)}
+    law = {name: float(getattr(surface, name)) for name in ("alpha", "beta")}
+    law |= {"T": float(surface.T1), "eta": float(surface.eta1)}
     band_entry = np.asarray(pt.predefined_time_settling_time(outside, **law)) - float(
         pt.predefined_time_settling_time(config.tolerance, **law)
     )
@@ -188,7 +192,7 @@ def figure(results: dict[str, pt.SweepResult], config: SettlingSweepConfig) -> N
     bound = results["ptntsmc"].predefined_bound if "ptntsmc" in results else None
     if bound is not None:
         ax.axhline(bound, color="k", ls="--", lw=1, label=f"$T_1 + T_2$ = {bound:g} s")
-        ax.axhline(float(ptntsmc.surface.T1), color="k", ls=":", lw=1, label="$T_1$")
+        ax.axhline(float(surface.T1), color="k", ls=":", lw=1, label="$T_1$")
     ax.set_xlim(low, high)
     ax.set_ylim(1e-3, 2 * config.t1)
     ax.set_xlabel("$|(e(0), \\dot e(0))|$ (closed form: $|e(0)|$)")
@@ -200,8 +204,10 @@ def figure(results: dict[str, pt.SweepResult], config: SettlingSweepConfig) -> N
     ax.legend(loc="upper left", fontsize="x-small", markerscale=3)
     path = ROOT / config.figure
     path.parent.mkdir(parents=True, exist_ok=True)
-    ax.figure.set_size_inches(7.5, 4.8)
-    ax.figure.savefig(path, dpi=150)
+    fig = ax.figure
+    assert isinstance(fig, Figure)
+    fig.set_size_inches(7.5, 4.8)
+    fig.savefig(path, dpi=150)
 
 
 def write_docs(markdown: str, config: SettlingSweepConfig) -> None:
@@ -221,6 +227,7 @@ def write_docs(markdown: str, config: SettlingSweepConfig) -> None:
 def main() -> None:
     """Parse the options, run the sweeps, write the figure, the JSON and the docs table."""
     defaults = SettlingSweepConfig()
+    assert __doc__ is not None
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--n", type=int, default=defaults.n)
     parser.add_argument("--t1", type=float, default=defaults.t1)

@@ -184,6 +184,7 @@ def run(config: TuneGainsConfig) -> dict[str, dict]:
 
 def main() -> None:
     """Command line: the budget can be changed; everything else is the configuration."""
+    assert __doc__ is not None
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=None)
     parser.add_argument("--batch", type=int, default=None)

@@ -33,6 +33,8 @@ def test_metrics_from_saved_signals_equal_online_metrics():
     )
     online = response.metrics
     # The response carries every signal, and the ENN's weights over time (figures 5 and 6).
+    assert isinstance(system.approximator, pj.EmotionalNN)
+    assert isinstance(response.approximator, pj.EmotionalNN)
     nodes = system.approximator.amygdala_weights.shape[0]
     assert response.time.shape == (5001,)
     assert response.states.shape == (5001, 2)

@@ -1,6 +1,7 @@
 """The paper's closed loop (section IV): settling within the predefined bound T1 + T2 = 1."""
 
 import functools
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -13,7 +14,7 @@ import ptsmc_jax as pj
 PREDEFINED_BOUND = 0.5 + 0.5  # T1 + T2 of the default PT-NTSMC
 # tolerance 1e-3: tighter than the default band 1e-2, still above the chattering of e around
 # 0 on the sliding surface.
-OPTIONS = dict(t1=1.5, dt=1e-4, tolerance=1e-3, throw=False, save_every=None)
+OPTIONS: dict[str, Any] = dict(t1=1.5, dt=1e-4, tolerance=1e-3, throw=False, save_every=None)
 
 
 @pytest.fixture(scope="module")

@@ -11,6 +11,7 @@ import subprocess
 import sys
 import textwrap
 from pathlib import Path
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -31,7 +32,7 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 def _run_sweep(system, **kwargs):
-    options = dict(n=N, seed=SEED, t1=T1, dt=DT, chunk_size=CHUNK, progress=False)
+    options: dict[str, Any] = dict(n=N, seed=SEED, t1=T1, dt=DT, chunk_size=CHUNK, progress=False)
     return pj.sweep(system, SAMPLER, **(options | kwargs))
 
 
@@ -334,6 +335,7 @@ def test_finite_time_controller_sliding_dynamics():
     # With fhat = f and no disturbance, s' = -(p/(q beta)) |e'|^(p/q - 1) (rate s + K sign s).
     system = pj.paper_example("finite_time", "exact", friction=False)
     controller = system.controller
+    assert isinstance(controller, pj.TerminalSlidingModeController)
     ratio = float(controller.p / controller.q)
     beta, rate, K = 10.0, 10.0, 30.0
 
@@ -352,7 +354,9 @@ def test_finite_time_controller_sliding_dynamics():
         np.testing.assert_allclose(s_dot, expected, rtol=1e-10)
     with pytest.raises(ValueError, match="p/q"):
         pj.finite_time_smc(p=7.0, q=3.0)
-    assert with_parameters(system, {"beta": 5.0}).controller.beta == 5.0
+    tuned = with_parameters(system, {"beta": 5.0}).controller
+    assert isinstance(tuned, pj.TerminalSlidingModeController)
+    assert tuned.beta == 5.0
 
 
 # ------------------------------------------------------------------------------ command line

@@ -5,6 +5,7 @@ tests reuse its compiled loss and gradient (same shapes and static configuration
 """
 
 import json
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -156,7 +157,7 @@ def test_params_json_round_trips_into_simulate(result, tmp_path):
     loaded = with_parameters(pj.paper_example(controller), values)
     for name, value in result.parameters.items():
         assert float(get_parameters(loaded)[name]) == value
-    options = dict(t1=0.2, dt=1e-3, save_every=None)
+    options: dict[str, Any] = dict(t1=0.2, dt=1e-3, save_every=None)
     expected = pj.simulate(result.system, pj.PAPER_INITIAL_STATE, **options).metrics
     actual = pj.simulate(loaded, pj.PAPER_INITIAL_STATE, **options).metrics
     assert float(actual.itae) == float(expected.itae)
@@ -230,6 +231,7 @@ def test_smooth_surrogate_replaces_only_the_discontinuities():
     system = pj.paper_example("fixed_time")
     surrogate = pj.smooth_surrogate(system, 0.02, 0.01)
     assert isinstance(surrogate.controller.reaching_law.switching, pj.SmoothSign)
+    assert isinstance(surrogate.plant, pj.SingleJointArm)
     assert isinstance(surrogate.plant.friction, pj.SmoothStribeckFriction)
     assert float(surrogate.plant.friction.smoothing) == 0.01
     assert get_parameters(surrogate).keys() == get_parameters(system).keys()

@@ -120,12 +120,16 @@ def test_bad_initial_state_raises(system, x0, pattern):
         pj.simulate(system, x0, t1=0.1, dt=1e-3)
 
 
+def _never_observed(t, z):
+    raise AssertionError("integrate must reject the step before it observes anything")
+
+
 def test_integrate_rejects_bad_step():
     field = lambda t, z, args: -z
     with pytest.raises(ValueError, match=r"dt = 0\.0 is not allowed"):
-        pj.integrate(field, None, jnp.array(1.0), t0=0.0, t1=1.0, dt=0.0)
+        pj.integrate(field, _never_observed, jnp.array(1.0), t0=0.0, t1=1.0, dt=0.0)
     with pytest.raises(ValueError, match=r"t1 = 1\.0 is not allowed"):
-        pj.integrate(field, None, jnp.array(1.0), t0=1.0, t1=1.0, dt=0.1)
+        pj.integrate(field, _never_observed, jnp.array(1.0), t0=1.0, t1=1.0, dt=0.1)
 
 
 def test_parameters_round_trip(tmp_path):
@@ -143,8 +147,12 @@ def test_parameters_round_trip(tmp_path):
     restored = with_parameters(system, parameters)
     assert {name: float(value) for name, value in get_parameters(restored).items()} == parameters
     # The values land on the leaves the controller uses.
-    assert float(restored.controller.reaching_law.K) == 12.5
-    assert float(restored.controller.surface.eta1) == 0.35
+    restored_controller = restored.controller
+    assert isinstance(restored_controller, pj.SlidingModeController)
+    assert isinstance(restored_controller.reaching_law, pj.PredefinedTimeReachingLaw)
+    assert isinstance(restored_controller.surface, pj.PredefinedTimeSurface)
+    assert float(restored_controller.reaching_law.K) == 12.5
+    assert float(restored_controller.surface.eta1) == 0.35
     assert float(restored.adaptation.rates["amygdala_weights"]) == 42.0
     # A flat {name: value} mapping is accepted too.
     flat = tmp_path / "flat.json"
