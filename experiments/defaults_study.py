@@ -17,7 +17,7 @@ import jax
 jax.config.update("jax_enable_x64", True)
 
 import ptsmc_jax as pt  # noqa: E402
-from ptsmc_jax._params import with_parameters  # noqa: E402
+from ptsmc_jax import with_parameters  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -19,7 +19,14 @@ The approximator is the exact model (``fhat = f``) by default, so the comparison
 the controllers' designs, not between how fast an ENN learns the arm; ``--approximator enn``
 runs the paper's ENN instead.
 
-Usage: ``python experiments/settling_sweep.py [--n 3000] [--t1 30] [--approximator exact]``
+``--tuned`` reruns the sweep for PT-NTSMC and the fixed-time SMC with the gains that
+``experiments/tune_gains.py`` tuned for both with the same budget
+(``docs/figures/tuned_<controller>_params.json``; the controller gains, since the ENN rates
+have no role with the exact model) and writes ``settling_sweep_tuned.png``/``.json`` and the
+table between the ``settling-table-tuned`` markers instead.
+
+Usage: ``python experiments/settling_sweep.py [--n 3000] [--t1 30] [--approximator exact]
+[--tuned]``
 """
 
 import argparse
@@ -72,10 +79,40 @@ class SettlingSweepConfig:
     sliding_tolerance: float = 0.1
     chunk_size: int = 1000
     closed_form_range: tuple[float, float] = (1e-6, 1e6)
+    #: (controller, params.json relative to the repository) pairs: gains that replace the
+    #: defaults (names the controller does not have, e.g. ENN rates with the exact model, are
+    #: ignored).
+    params: tuple[tuple[str, str], ...] = ()
     figure: str = "docs/figures/settling_sweep.png"
     summary: str = "docs/figures/settling_sweep.json"
     results: str = "results/settling_sweep"
     docs_page: str = "docs/sweeps.md"
+    table_marker: str = "settling-table"
+
+
+#: What ``--tuned`` changes in the configuration.
+TUNED = {
+    "controllers": ("ptntsmc", "fixed_time"),
+    "params": tuple(
+        (name, f"docs/figures/tuned_{name}_params.json") for name in ("ptntsmc", "fixed_time")
+    ),
+    "figure": "docs/figures/settling_sweep_tuned.png",
+    "summary": "docs/figures/settling_sweep_tuned.json",
+    "table_marker": "settling-table-tuned",
+}
+
+
+def build_system(config: SettlingSweepConfig, name: str) -> pt.ClosedLoop:
+    """The closed loop of controller ``name``, with the gains of ``config.params`` if any."""
+    system = pt.paper_example(name, config.approximator, friction=config.friction)
+    files = dict(config.params)
+    if name in files:
+        controller, values = pt.load_parameters(ROOT / files[name])
+        if controller not in (None, name):
+            raise ValueError(f"{files[name]} holds gains of {controller!r}, not of {name!r}")
+        names = pt.parameter_names(system)
+        system = pt.with_parameters(system, {k: v for k, v in values.items() if k in names})
+    return system
 
 
 def results_folder(config: SettlingSweepConfig) -> Path:
@@ -91,7 +128,7 @@ def run(config: SettlingSweepConfig) -> dict[str, pt.SweepResult]:
     folder.mkdir(parents=True, exist_ok=True)
     (folder / "config.json").write_text(json.dumps(dataclasses.asdict(config), indent=2) + "\n")
     for name in config.controllers:
-        system = pt.paper_example(name, config.approximator, friction=config.friction)
+        system = build_system(config, name)
         start = time.perf_counter()
         results[name] = pt.sweep(
             system,
@@ -167,7 +204,9 @@ def figure(results: dict[str, pt.SweepResult], config: SettlingSweepConfig) -> N
     assert ax is not None
     low, high = config.closed_form_range
     initial_error = np.logspace(math.log10(low), math.log10(high), 400)
-    surface = pt.ptntsmc().surface
+    controller = build_system(config, "ptntsmc").controller
+    assert isinstance(controller, pt.SlidingModeController)
+    surface = controller.surface
     assert isinstance(surface, pt.PredefinedTimeSurface)
     sliding_phase_settling_plot(
         initial_error,
@@ -217,9 +256,10 @@ def write_docs(markdown: str, config: SettlingSweepConfig) -> None:
         print(f"{page} does not exist; table not written there")
         return
     text = page.read_text()
-    pattern = re.compile(r"(<!-- settling-table:start -->\n).*?(<!-- settling-table:end -->)", re.S)
+    marker = re.escape(config.table_marker)
+    pattern = re.compile(rf"(<!-- {marker}:start -->\n).*?(<!-- {marker}:end -->)", re.S)
     if not pattern.search(text):
-        print(f"no settling-table markers in {page}; table not written there")
+        print(f"no {config.table_marker} markers in {page}; table not written there")
         return
     page.write_text(pattern.sub(lambda m: m.group(1) + markdown + "\n" + m.group(2), text))
 
@@ -233,10 +273,15 @@ def main() -> None:
     parser.add_argument("--t1", type=float, default=defaults.t1)
     parser.add_argument("--approximator", default=defaults.approximator)
     parser.add_argument("--seed", type=int, default=defaults.seed)
+    parser.add_argument(
+        "--tuned", action="store_true", help="PT-NTSMC and fixed-time SMC with the tuned gains"
+    )
     args = parser.parse_args()
     config = dataclasses.replace(
         defaults, n=args.n, t1=args.t1, approximator=args.approximator, seed=args.seed
     )
+    if args.tuned:
+        config = dataclasses.replace(config, **TUNED)
     start = time.perf_counter()
     results = run(config)
     table = table_rows(results)

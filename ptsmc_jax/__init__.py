@@ -53,6 +53,14 @@ from ._integrate import (
 )
 from ._metrics import metrics_from_signals as metrics_from_signals
 from ._paper import PAPER_INITIAL_STATE as PAPER_INITIAL_STATE, paper_example as paper_example
+from ._params import (
+    get_parameters as get_parameters,
+    load_parameters as load_parameters,
+    parameter_names as parameter_names,
+    save_parameters as save_parameters,
+    switching_gain_name as switching_gain_name,
+    with_parameters as with_parameters,
+)
 from ._plant import (
     AbstractPlant as AbstractPlant,
     FunctionPlant as FunctionPlant,
