@@ -24,6 +24,11 @@ divided by this row's (above 1: ptsmc_jax is faster). Compile time is separate: 
 the ptsmc_jax row of the same scheme: largest difference of the final plant state and of the
 settling time, and the share of states whose settling and reaching times agree within one step.
 
+``--ratio-sizes 512,2048,...`` adds a second table after the first: the float32/float64 throughput
+of the ptsmc_jax rollout against the batch size (`ratio_by_size`), both dtypes in worker
+processes, on all CPUs and pinned to one, so that the effect of XLA's threads shows apart from
+that of the kernels.
+
 Run from the repository root: ``python benchmarks/bench_rollout.py [--n N --horizon T --dt DT]``.
 """
 
@@ -77,14 +82,16 @@ def _worker(args: argparse.Namespace) -> None:
 
 
 class WorkerGroup:
-    """Worker processes (`_worker`) that run together: one, or one per CPU on a slice each.
+    """Worker processes (`_worker`) that run together: one (on all CPUs or pinned to one), or one
+    per CPU on a slice each.
 
     ``run`` starts all of them at once and returns the wall seconds until the last is done;
     ``result`` gathers their results in state order.
     """
 
-    def __init__(self, args, dtype: str, per_cpu: bool = False):
-        cpus = sorted(os.sched_getaffinity(0)) if per_cpu else [None]
+    def __init__(self, args, dtype: str, per_cpu: bool = False, pin: int | None = None):
+        # One worker on all CPUs, or pinned to the CPU ``pin``, or one pinned worker per CPU.
+        cpus = sorted(os.sched_getaffinity(0)) if per_cpu else [pin]
         env = {k: v for k, v in os.environ.items() if k != "JAX_ENABLE_X64"}
         self.processes = []
         for part, cpu in enumerate(cpus):
@@ -182,7 +189,10 @@ def _agreement(result: BatchResult, reference: BatchResult, dt: float) -> dict:
         finite = np.isfinite(a) & np.isfinite(b)
         with np.errstate(invalid="ignore"):
             gap = np.where(finite, np.abs(a - b), np.where(same_inf, 0.0, np.inf))
-        return gap, float(np.mean(gap <= dt * (1 + 1e-6)))
+        # The times lie on the step grid t0 + k dt up to the rounding of their dtype (float32:
+        # about 1e-7 relative, 1e-6 s at t = 10 s, far above dt * 1e-6), so "within one step"
+        # is compared as a difference of at most one in the step index k.
+        return gap, float(np.mean(np.rint(gap / dt) <= 1))
 
     settling_gap, settling_within = times(result.settling_time, ref.settling_time)
     _, reaching_within = times(result.reaching_time, ref.reaching_time)
@@ -226,6 +236,67 @@ def _format_table(rows: list[Row], steps: int, dt: float) -> str:
     return "\n".join(lines)
 
 
+def ratio_by_size(args) -> tuple[str, list[dict]]:
+    """float32 against float64 throughput of the ptsmc_jax rollout for each of ``--ratio-sizes``.
+
+    Every (size, CPUs, dtype) is a worker process (`_worker`, the same rollout as the table's
+    rows, on the first ``size`` of the same initial states), started before the first timing
+    and timed in interleaved rounds (alternating order, best of ``--repeats``). The horizon of
+    each size is ``--ratio-state-steps / size`` steps (at least 10), so every run takes about
+    as long. ``CPUs`` is all the process may use (XLA splits each kernel over them) or one CPU
+    (the worker pinned to it, XLA runs single-threaded): their difference is the cost or gain
+    of XLA's threads, apart from the kernels. Returns the table and its rows.
+    """
+    sizes = [int(size) for size in args.ratio_sizes.split(",") if size.strip()]
+    affinity = sorted(os.sched_getaffinity(0))
+    placements = [None] + ([affinity[0]] if len(affinity) > 1 else [])
+    groups: dict[tuple, WorkerGroup] = {}
+    steps_of = {}
+    for n in sizes:
+        steps_of[n] = max(10, round(args.ratio_state_steps / n))
+        sub = argparse.Namespace(n=n, horizon=steps_of[n] * args.dt, dt=args.dt, seed=args.seed)
+        for cpu in placements:
+            for dtype in ("float64", "float32"):
+                groups[(n, cpu, dtype)] = WorkerGroup(sub, dtype, pin=cpu)
+    best = dict.fromkeys(groups, math.inf)
+    keys = list(groups)
+    for round_ in range(args.repeats):
+        for key in keys if round_ % 2 == 0 else keys[::-1]:
+            best[key] = min(best[key], groups[key].run())
+    header = (
+        "| states | steps | CPUs | float64 M steps/s | float32 M steps/s | f32 / f64 "
+        "| settling <= 1 step |"
+    )
+    lines = [header, "|" + "---|" * (header.count("|") - 1)]
+    rows = []
+    for n in sizes:
+        for cpu in placements:
+            f64, f32 = groups[(n, cpu, "float64")], groups[(n, cpu, "float32")]
+            a = _agreement(f32.result(), f64.result(), args.dt)
+            speed = {d: n * steps_of[n] / best[(n, cpu, d)] for d in ("float64", "float32")}
+            ratio = speed["float32"] / speed["float64"]
+            cpus = len(affinity) if cpu is None else 1
+            rows.append(
+                {
+                    "states": n,
+                    "steps": steps_of[n],
+                    "cpus": cpus,
+                    "pinned_cpu": cpu,
+                    "steps_per_second": speed,
+                    "speedup": ratio,
+                    "settling_within_one_step": a["settling_within"],
+                }
+            )
+            lines.append(
+                f"| {n} | {steps_of[n]} | {cpus if cpu is None else '1 (pinned)'} "
+                f"| {speed['float64'] / 1e6:.3g} | {speed['float32'] / 1e6:.3g} | {ratio:.2f} "
+                f"| {100 * a['settling_within']:.1f}% |"
+            )
+    for group in groups.values():
+        group.close()
+    return "\n".join(lines), rows
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--n", type=int, default=2048, help="initial states (default 2048)")
@@ -246,6 +317,18 @@ def main(argv: list[str] | None = None) -> int:
         "python, scipy",
     )
     parser.add_argument("--json", type=Path, default=None, help="also write the numbers here")
+    parser.add_argument(
+        "--ratio-sizes",
+        default="",
+        help="batch sizes, comma-separated (e.g. 512,2048,4096,8192,32768): add a table of the "
+        "float32/float64 ratio against the batch size (default: none)",
+    )
+    parser.add_argument(
+        "--ratio-state-steps",
+        type=float,
+        default=1.5e6,
+        help="states x steps of each run of the --ratio-sizes table (default 1.5e6)",
+    )
     parser.add_argument("--worker", choices=("float32", "float64"), help=argparse.SUPPRESS)
     parser.add_argument("--worker-part", type=int, nargs=2, default=(0, 1), help=argparse.SUPPRESS)
     parser.add_argument("--worker-cpu", type=int, default=None, help=argparse.SUPPRESS)
@@ -259,6 +342,12 @@ def main(argv: list[str] | None = None) -> int:
     known = {"per-cpu", "float32", "bosh3", "numba", "numpy", "python", "scipy"}
     if skip - known:
         parser.error(f"--skip: unknown rows {sorted(skip - known)}; use {sorted(known)}")
+    try:
+        ratio_sizes = [int(size) for size in args.ratio_sizes.split(",") if size.strip()]
+    except ValueError:
+        ratio_sizes = [0]
+    if any(size < 1 for size in ratio_sizes) or not args.ratio_state_steps > 0:
+        parser.error("--ratio-sizes must be positive integers and --ratio-state-steps > 0")
     try:
         step_count(args.horizon, args.dt)
     except ValueError as error:
@@ -397,6 +486,16 @@ def main(argv: list[str] | None = None) -> int:
         f"load average {load_before[0]:.1f} before, {load_after[0]:.1f} after "
         f"(shared machine: compare the ratios, measured side by side)."
     )
+    ratio_rows = None
+    if args.ratio_sizes:
+        table, ratio_rows = ratio_by_size(args)
+        print()
+        print(
+            f"float32 against float64 by batch size (worker processes, interleaved, best of "
+            f"{args.repeats}; about {args.ratio_state_steps:.2g} state-steps per run):"
+        )
+        print(table)
+        print(f"load average {os.getloadavg()[0]:.1f} after.")
     if args.json is not None:
         payload = {
             "arguments": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()},
@@ -419,6 +518,8 @@ def main(argv: list[str] | None = None) -> int:
             ],
             **summary,
         }
+        if ratio_rows is not None:
+            payload["ratio_by_size"] = ratio_rows
         args.json.write_text(json.dumps(payload, indent=2))
     return 0
 
