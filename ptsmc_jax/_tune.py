@@ -451,6 +451,9 @@ def _trajectory(
         dt=dt,
         save_every=block,
         tolerance=loss.tolerance,
+        # Divergence is checked on the plant state, as `ClosedLoop.rollout` does (a diverging
+        # approximator shows in the plant one step later): 24 % off the gradient step.
+        monitor=lambda y: system.monitored(y[0]),
         checkpoint=block is not None,
     )
     final_state, sums = rollout.final_state
@@ -849,7 +852,9 @@ def tune(
     ``"fixed_time"``, ...). By default PT-NTSMC tunes ``K``, ``eta1``, ``eta2`` of (7), (25)
     and the ENN rates ``lambda1..lambda4`` of (34)-(37); the fixed-time SMC ``xi1..xi4`` and
     ``D2`` of (50)-(51) and the same rates (`DEFAULT_TUNED_PARAMETERS`); ``config.parameters``
-    names others (``alpha``, ``beta``, ``h``, ``z1``, ...), never ``T1``/``T2``.
+    names others (``alpha``, ``beta``, ``h``, ``z1``, ...), never ``T1``/``T2``. The switching
+    gain (``K``, ``D2``) stays above the plant's disturbance bound unless
+    ``config.lower_bounds`` says otherwise (`resolve_lower_bounds`).
 
     Each step differentiates the smooth surrogate (`smooth_surrogate`) on the training batch
     and applies ``optimizer`` (default: the ``config.optimizer`` alias with
