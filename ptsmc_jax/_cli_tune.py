@@ -92,7 +92,8 @@ def register(subparsers) -> None:
         description="Tune gains (PT-NTSMC: K, eta1, eta2, lambda1..4 by default) on a batch of "
         "initial states with a smooth surrogate of sign, then evaluate the discontinuous "
         "controller on held-out states. Writes params.json, history.csv, report.json and "
-        "loss_curve.png to --out.",
+        "loss_curve.png to --out; an interrupted run started again with the same --out "
+        "continues after its last finished step (tune_state.npz).",
     )
     parser.add_argument("--controller", choices=CONTROLLERS, default="ptntsmc")
     parser.add_argument("--approximator", choices=APPROXIMATORS, default="enn")
@@ -175,7 +176,7 @@ def run(args: argparse.Namespace) -> int:
     jax.config.update("jax_enable_x64", not args.float32)
     from ._paper import paper_example
     from ._params import load_parameters, with_parameters
-    from ._tune import save_tuning, tune
+    from ._tune import TUNE_STATE_FILE, save_tuning, tune
 
     config = build_config(args)
     system = paper_example(args.controller, args.approximator)
@@ -194,8 +195,11 @@ def run(args: argparse.Namespace) -> int:
             gains = ", ".join(f"{k}={v:.4g}" for k, v in parameters.items())
             print(f"step {step + 1}/{config.steps}: loss {loss:.5g}; {gains}", flush=True)
 
-    result = tune(system, config=config, callback=progress)
     out = Path(args.out)
+    state = out / TUNE_STATE_FILE
+    if state.exists():
+        print(f"continuing the interrupted run in {state}", flush=True)
+    result = tune(system, config=config, callback=progress, resume=out)
     paths = save_tuning(out, result)
 
     import matplotlib.pyplot as plt

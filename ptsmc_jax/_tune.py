@@ -21,6 +21,7 @@ through every Euler step. Three things make that gradient meaningful (docs/tunin
 
 import csv
 import dataclasses
+import hashlib
 import json
 import math
 import time
@@ -48,6 +49,7 @@ from ._params import (
     switching_gain_name,
     with_parameters,
 )
+from ._sweep import _atomic_write, _system_fingerprint
 from ._validation import check_interval, check_nonnegative, check_positive
 
 # ---------------------------------------------------------------------------------------------
@@ -838,6 +840,72 @@ class TuneResult:
         }
 
 
+#: The file in ``tune(..., resume=DIR)`` that holds the state of the run after each step.
+TUNE_STATE_FILE = "tune_state.npz"
+
+
+def _run_fingerprint(system, config, optimizer, epsilon_schedule) -> str:
+    """What a resumed run must share with the interrupted one: system, configuration, x64."""
+    digest = hashlib.sha256(_system_fingerprint(system).encode())
+    digest.update(json.dumps(_json_ready(config.to_dict()), sort_keys=True).encode())
+    custom = (optimizer is not None, epsilon_schedule is not None)
+    digest.update(repr((custom, bool(jax.config.read("jax_enable_x64")))).encode())
+    return digest.hexdigest()
+
+
+def _write_tune_state(path: Path, fingerprint: str, **fields: Any) -> None:
+    arrays = {
+        "fingerprint": np.asarray(fingerprint),
+        "next_step": np.asarray(fields["next_step"]),
+        "u": np.asarray(fields["u"]),
+        "skipped_steps": np.asarray(fields["skipped_steps"]),
+        "step_times": np.asarray(fields["step_times"], dtype=float),
+        "compile_time": np.asarray(
+            np.nan if fields["compile_time"] is None else fields["compile_time"]
+        ),
+        "history_keys": np.asarray(list(fields["history"])),
+    }
+    for i, leaf in enumerate(jax.tree.leaves(fields["optimizer_state"])):
+        arrays[f"optimizer_{i}"] = np.asarray(leaf)
+    for i, values in enumerate(fields["history"].values()):
+        arrays[f"history_{i}"] = np.asarray(values, dtype=float)
+    _atomic_write(path, lambda file: np.savez(file, **arrays))  # pyright: ignore[reportArgumentType]
+
+
+def _read_tune_state(path: Path, fingerprint: str, optimizer_state: Any) -> dict[str, Any]:
+    """The saved run state; ``ValueError`` if it belongs to another system or configuration."""
+    try:
+        with np.load(path) as data:
+            saved = {name: data[name] for name in data.files}
+    except (OSError, ValueError, EOFError) as error:
+        raise ValueError(f"tuning state {str(path)!r} cannot be read: {error}") from None
+    if str(saved.get("fingerprint")) != fingerprint:
+        raise ValueError(
+            f"tuning state {str(path)!r} belongs to another system or configuration; use "
+            "another folder (or delete the file) to start afresh"
+        )
+    leaves, treedef = jax.tree.flatten(optimizer_state)
+    restored = [
+        jnp.asarray(saved[f"optimizer_{i}"], dtype=jnp.asarray(leaf).dtype)
+        for i, leaf in enumerate(leaves)
+    ]
+    keys = [str(key) for key in saved["history_keys"]]
+    history = {
+        key: [int(v) if key in ("step", "dropped") else float(v) for v in saved[f"history_{i}"]]
+        for i, key in enumerate(keys)
+    }
+    compile_time = float(saved["compile_time"])
+    return {
+        "next_step": int(saved["next_step"]),
+        "u": jnp.asarray(saved["u"]),
+        "optimizer_state": jax.tree.unflatten(treedef, restored),
+        "history": history,
+        "skipped_steps": int(saved["skipped_steps"]),
+        "step_times": [float(v) for v in saved["step_times"]],
+        "compile_time": None if math.isnan(compile_time) else compile_time,
+    }
+
+
 def tune(
     system: ClosedLoop | str,
     *,
@@ -845,6 +913,7 @@ def tune(
     optimizer: optax.GradientTransformation | None = None,
     epsilon_schedule: optax.Schedule | None = None,
     callback: Callable[[int, float, dict[str, float]], None] | None = None,
+    resume: str | Path | None = None,
 ) -> TuneResult:
     """Tune the gains of ``system`` by gradient descent on the `TuningLoss` of its rollout.
 
@@ -862,6 +931,13 @@ def tune(
     is an outlier (``config.spike_factor``) is left out of that step's gradient, a step with a
     non-finite loss is skipped (``optax.apply_if_finite``). ``epsilon_schedule`` overrides the
     annealing of ``epsilon``. ``callback(step, loss, parameters)`` is called after every step.
+
+    ``resume``: a folder where the state of the run (parameters, optimiser state, history) is
+    written atomically after every step (``tune_state.npz``); a run started again with the
+    same folder, system and configuration continues after the last finished step and gives
+    the result of an uninterrupted run (a different system or configuration raises
+    ``ValueError``; a custom ``optimizer`` or ``epsilon_schedule`` is the caller's to keep
+    the same). ``ptsmc tune`` passes its ``--out``.
     Raises ``ValueError`` for bad input (unknown or predefined names, invalid initial gains,
     bad configuration).
     """
@@ -908,10 +984,20 @@ def tune(
         for key, parameter in to_constrained(names, u, bounds).items():
             history[key].append(float(parameter))
 
-    step_times = []
+    step_times: list[float] = []
     skipped_steps = 0
     compile_time = None
-    for step in range(config.steps):
+    first_step, resumed_from = 0, None
+    state_path = None if resume is None else Path(resume) / TUNE_STATE_FILE
+    fingerprint = _run_fingerprint(system, config, optimizer, epsilon_schedule)
+    if state_path is not None and state_path.exists():
+        saved = _read_tune_state(state_path, fingerprint, state)
+        u, state, history = saved["u"], saved["optimizer_state"], saved["history"]
+        first_step = resumed_from = saved["next_step"]
+        skipped_steps, step_times = saved["skipped_steps"], saved["step_times"]
+        compile_time = saved["compile_time"]
+    compiled_here = False
+    for step in range(first_step, config.steps):
         epsilon = float(jnp.asarray(schedule(step)))
         start = time.perf_counter()
         value, gradient, dropped = _loss_and_gradient(
@@ -919,8 +1005,9 @@ def tune(
         )
         value = jax.block_until_ready(value)
         elapsed = time.perf_counter() - start
-        if compile_time is None:
-            compile_time = elapsed
+        if not compiled_here:  # the first call of this process compiles
+            compiled_here = True
+            compile_time = elapsed if compile_time is None else compile_time
         else:
             step_times.append(elapsed)
         norm = float(jnp.linalg.norm(gradient))
@@ -929,6 +1016,18 @@ def tune(
         record(step, epsilon, value, norm, skipped, int(dropped))
         updates, state = transformation.update(gradient, state, u)
         u = jnp.asarray(optax.apply_updates(u, updates))
+        if state_path is not None:
+            _write_tune_state(
+                state_path,
+                fingerprint,
+                next_step=step + 1,
+                u=u,
+                optimizer_state=state,
+                history=history,
+                skipped_steps=skipped_steps,
+                step_times=step_times,
+                compile_time=compile_time,
+            )
         if callback is not None:
             current = {key: float(v) for key, v in to_constrained(names, u, bounds).items()}
             callback(step, float(value), current)
@@ -974,6 +1073,7 @@ def tune(
         "mean_step_seconds": float(np.mean(step_times)) if step_times else None,
         "skipped_steps": int(skipped_steps),
         "lower_bounds": bounds,
+        "resumed_from_step": resumed_from,
         "dropped_state_gradients": int(sum(history["dropped"][:-1])),
     }
     return TuneResult(

@@ -4,6 +4,7 @@ One short tuning run (horizon 0.3 s, dt = 1e-3, 4 states) is shared by the modul
 tests reuse its compiled loss and gradient (same shapes and static configuration).
 """
 
+import dataclasses
 import json
 from typing import Any
 
@@ -306,3 +307,28 @@ def test_hidden_chattering_is_what_a_flip_of_the_switching_term_costs():
     assert float(loss.combine(terms)) == pytest.approx(3 * loss.chattering)
     off = pj.TuningLoss(hidden_chattering=False)
     assert float(off.combine(terms)) == pytest.approx(loss.chattering)
+
+
+class _Interrupt(Exception):
+    pass
+
+
+def test_interrupted_tuning_resumes_to_the_uninterrupted_result(result, tmp_path):
+    def stop_after_two_steps(step, loss, parameters):
+        if step == 1:
+            raise _Interrupt
+
+    with pytest.raises(_Interrupt):
+        pj.tune("ptntsmc", config=CONFIG, callback=stop_after_two_steps, resume=tmp_path)
+    resumed = pj.tune("ptntsmc", config=CONFIG, resume=tmp_path)
+    assert resumed.stats["resumed_from_step"] == 2
+    assert result.stats["resumed_from_step"] is None
+    assert resumed.parameters == result.parameters
+    for key, values in result.history.items():
+        np.testing.assert_array_equal(resumed.history[key], values, err_msg=key)
+    assert resumed.heldout_loss_after == result.heldout_loss_after
+    assert resumed.evaluation == result.evaluation
+    # Another configuration in the same folder is refused, naming the file.
+    other = dataclasses.replace(CONFIG, learning_rate=0.01)
+    with pytest.raises(ValueError, match=r"tune_state\.npz.*another system or configuration"):
+        pj.tune("ptntsmc", config=other, resume=tmp_path)
