@@ -3,6 +3,7 @@
 import argparse
 import dataclasses
 import json
+import os
 from pathlib import Path
 
 from ._paper import APPROXIMATORS, CONTROLLERS
@@ -128,6 +129,13 @@ def register(subparsers) -> None:
     parser.add_argument("--optimizer", default=None, help="optax alias: adam, sgd, ...")
     parser.add_argument("--gradient", choices=("reverse", "forward"), default=None)
     parser.add_argument("--float32", action="store_true", help="run in float32 (default float64)")
+    parser.add_argument(
+        "--cpus",
+        type=_positive_int,
+        default=None,
+        help="run on this many CPUs only (Linux; on a small CPU one is about twice as fast "
+        "as two for the gradient: docs/tuning.md)",
+    )
     parser.add_argument("--out", required=True, help="output folder")
     parser.set_defaults(run=run)
 
@@ -169,8 +177,23 @@ def build_config(args: argparse.Namespace):
         raise ValueError(f"bad configuration: {error}") from None
 
 
+def restrict_cpus(count: int) -> None:
+    """Keep this process on the first ``count`` CPUs it may use (before XLA starts its CPU
+    client, which sizes its thread pool by the affinity mask); ``ValueError`` if impossible."""
+    if not hasattr(os, "sched_setaffinity"):
+        raise ValueError("--cpus is not supported on this platform (no sched_setaffinity)")
+    available = sorted(os.sched_getaffinity(0))
+    if count > len(available):
+        raise ValueError(
+            f"--cpus {count} is not allowed: this process may use {len(available)} CPU(s)"
+        )
+    os.sched_setaffinity(0, set(available[:count]))
+
+
 def run(args: argparse.Namespace) -> int:
     """Run ``ptsmc tune``."""
+    if args.cpus is not None:
+        restrict_cpus(args.cpus)
     import jax
 
     jax.config.update("jax_enable_x64", not args.float32)

@@ -6,6 +6,9 @@ tests reuse its compiled loss and gradient (same shapes and static configuration
 
 import dataclasses
 import json
+import os
+import subprocess
+import sys
 from typing import Any
 
 import jax
@@ -218,6 +221,10 @@ def test_bad_input_raises_clear_errors(tmp_path, capsys):
     assert "speed" in capsys.readouterr().err
     assert cli.main(["tune", "--loss", "hidden_chattering=maybe", "--out", out]) == 2
     assert "hidden_chattering" in capsys.readouterr().err
+    if hasattr(os, "sched_getaffinity"):
+        too_many = str(len(os.sched_getaffinity(0)) + 1)
+        assert cli.main(["tune", "--cpus", too_many, "--out", out]) == 2
+        assert "--cpus" in capsys.readouterr().err
     assert cli.main(["tune", "--lower-bounds", "K=abc", "--out", out]) == 2
     assert "K" in capsys.readouterr().err
     assert cli.main(["tune", "--lower-bounds", "eta1=0.1", "--out", out]) == 2
@@ -332,3 +339,13 @@ def test_interrupted_tuning_resumes_to_the_uninterrupted_result(result, tmp_path
     other = dataclasses.replace(CONFIG, learning_rate=0.01)
     with pytest.raises(ValueError, match=r"tune_state\.npz.*another system or configuration"):
         pj.tune("ptntsmc", config=other, resume=tmp_path)
+
+
+@pytest.mark.skipif(not hasattr(os, "sched_setaffinity"), reason="Linux only")
+def test_cpus_restricts_the_process_affinity():
+    code = (
+        "import os; from ptsmc_jax._cli_tune import restrict_cpus; restrict_cpus(1); "
+        "print(len(os.sched_getaffinity(0)))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "1"
