@@ -12,25 +12,11 @@ Usage: ``python benchmarks/tune_kernels.py [--batch 256] [--t1 0.2]`` (about 30 
 import argparse
 import collections
 import re
+from types import SimpleNamespace
 
-import jax
+from bench_tune import _setup
 
-jax.config.update("jax_enable_x64", True)
-
-import jax.numpy as jnp  # noqa: E402
-
-import ptsmc_jax as pj  # noqa: E402
-from ptsmc_jax._tune import (  # noqa: E402
-    _loss_and_gradient,
-    _loss_value,
-    _RolloutSpec,
-    checkpoint_block,
-    resolve_lower_bounds,
-    resolve_parameters,
-    sample_initial_states,
-    step_count,
-    to_unconstrained,
-)
+from ptsmc_jax._tune import _loss_and_gradient, _loss_value
 
 
 def loop_bodies(hlo: str) -> list[tuple[str, int, list[tuple[str, int]]]]:
@@ -51,24 +37,19 @@ def main() -> None:
     parser.add_argument("--batch", type=int, default=256)
     parser.add_argument("--t1", type=float, default=0.2)
     args = parser.parse_args()
-    system = pj.paper_example("ptntsmc")
-    names = resolve_parameters(system, None)
-    bounds = resolve_lower_bounds(system, names, None)
-    values = {k: float(v) for k, v in pj.get_parameters(system).items()}
-    u0 = to_unconstrained(names, values, bounds)
-    states, _ = sample_initial_states(pj.TuneConfig(batch_size=args.batch, heldout_size=1))
-    steps = step_count(0.0, args.t1, 1e-4)
-    spec = _RolloutSpec(
-        names,
-        args.t1,
-        1e-4,
-        pj.TuningLoss(),
-        "reverse",
-        checkpoint_block(steps),
-        100.0,
-        lower_bounds=tuple(bounds.items()),
+    # The same loop, states and spec as `bench_tune.py cost` (float64, epsilon = 0.01).
+    setup = SimpleNamespace(
+        controller="ptntsmc",
+        float32=False,
+        batch=args.batch,
+        seed=0,
+        t1=args.t1,
+        dt=1e-4,
+        epsilon=0.01,
+        friction_smoothing=2.5e-3,
     )
-    operands = (u0, jnp.asarray(0.01), jnp.asarray(2.5e-3), system, states, spec)
+    system, u0, states, spec, epsilon, smoothing, _ = _setup(setup)
+    operands = (u0, epsilon, smoothing, system, states, spec)
     for label, function in (("loss (forward)", _loss_value), ("gradient", _loss_and_gradient)):
         hlo = function.lower(*operands).compile().compiled.as_text()
         print(f"{label}:")

@@ -87,15 +87,6 @@ class GradientAdaptation(eqx.Module):
         return eqx.tree_at(
             lambda tree: [getattr(tree, name) for name in names], derivative, adapted
         )
-        scales = [self.rates[name] * _gate(self.gates[name], s) for name in names]
-        adapted = [
-            jax.tree.map(functools.partial(jnp.multiply, scale), getattr(gradient, name))
-            for name, scale in zip(names, scales, strict=True)
-        ]
-        derivative = eqx.tree_at(
-            lambda tree: [getattr(tree, name) for name in names], derivative, adapted
-        )
-        return derivative
 
 
 def enn_adaptation(
