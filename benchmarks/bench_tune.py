@@ -15,14 +15,18 @@ It reports compile time (``lower`` + ``compile``, wall and CPU), the wall time o
 after a warm-up call, XLA's temporary buffer size and the process's peak resident memory.
 Then, in one process, the best of ``--rounds`` interleaved calls of forward, reverse, forward
 mode and the rollout with metrics (what ``simulate``/``sweep`` run), and their ratios to the
-forward rollout: interleaving lets load from other processes hit every mode alike.
+forward rollout: interleaving lets load from other processes hit every mode alike. With
+``--workers N``, also the forward loss and the gradient computed by N worker processes, one
+CPU each (``tune(..., workers=N)``, ``ptsmc tune --workers N``), and the gradient-to-forward
+ratio with the same workers for both.
 
 ``agreement``: reverse- and forward-mode gradients against central finite differences of the
 same discretised loss (float64, h = 1e-4, 1e-5, 1e-6), for the hard ``sign`` and for
 ``tanh(s / epsilon)`` with several epsilon: relative error ``|g - g_fd| / |g_fd|``.
 
 Run from the repository root: ``python benchmarks/bench_tune.py cost`` (about 5 minutes on
-two cores) or ``python benchmarks/bench_tune.py agreement``; ``--out`` writes the JSON.
+two cores; ``ratios`` runs its interleaved timings alone) or
+``python benchmarks/bench_tune.py agreement``; ``--out`` writes the JSON.
 """
 
 import argparse
@@ -114,6 +118,7 @@ def _run_with_memory(call) -> tuple[float, float, float, float]:
 
 def _measure(args) -> dict:
     """One mode in this process: compile, warm up, time one call (the functions `tune` runs)."""
+    import equinox as eqx
     import jax
 
     from ptsmc_jax._tune import _loss_and_gradient, _loss_value
@@ -121,7 +126,7 @@ def _measure(args) -> dict:
     system, u0, states, spec, epsilon, smoothing, _ = _setup(args)
     baseline = _rss_mib()
     mode = args.mode
-    function = _loss_value if mode == "forward" else _loss_and_gradient
+    function = _loss_value if mode == "forward" else eqx.filter_jit(_loss_and_gradient)
     if mode == "forward-mode":
         spec = spec._replace(gradient="forward")
     elif mode == "reverse-per-step":
@@ -160,18 +165,25 @@ def _measure(args) -> dict:
 
 def _interleaved(args) -> dict:
     """Best-of-``rounds`` wall times of forward, reverse and forward mode in one process, the
-    rounds interleaved so that load from other processes hits every mode alike."""
+    rounds interleaved so that load from other processes hits every mode alike; with
+    ``--workers N`` also the forward loss and the reverse gradient computed by N worker
+    processes pinned to one CPU each (`tune`'s ``workers``), the batch shared between them."""
+    import contextlib
+
+    import equinox as eqx
     import jax
 
     import ptsmc_jax as pt
-    from ptsmc_jax._tune import _loss_and_gradient, _loss_value
+    from ptsmc_jax._tune import _loss_and_gradient, _loss_value, _per_state
+    from ptsmc_jax._workers import CpuWorkers
 
     system, u0, states, spec, epsilon, smoothing, _ = _setup(args)
     calls = {}
+    gradient = eqx.filter_jit(_loss_and_gradient)
     for mode, function, mode_spec in (
         ("forward", _loss_value, spec),
-        ("reverse", _loss_and_gradient, spec),
-        ("forward-mode", _loss_and_gradient, spec._replace(gradient="forward")),
+        ("reverse", gradient, spec),
+        ("forward-mode", gradient, spec._replace(gradient="forward")),
     ):
         operands = (u0, epsilon, smoothing, system, states, mode_spec)
         compiled = function.lower(*operands).compile()
@@ -185,17 +197,35 @@ def _interleaved(args) -> dict:
     calls["rollout with metrics"] = lambda: jax.block_until_ready(
         pt.evaluate_gains(surrogate, states, t1=args.t1, dt=args.dt).loss
     )
-    best = dict.fromkeys(calls, float("inf"))
-    for _ in range(args.rounds):
-        for mode, call in calls.items():
-            start = time.perf_counter()
-            call()
-            best[mode] = min(best[mode], time.perf_counter() - start)
-    return {
+    with contextlib.ExitStack() as stack:
+        if args.workers:
+            workers = stack.enter_context(CpuWorkers(args.workers))
+            operands = (u0, epsilon, smoothing, system, states, spec, workers)
+            label = f"{args.workers} workers"
+            calls[f"forward, {label}"] = lambda: _per_state("loss", *operands)
+            calls[f"reverse, {label}"] = lambda: _loss_and_gradient(*operands)
+            for mode in (f"forward, {label}", f"reverse, {label}"):
+                calls[mode]()  # the workers compile
+        best = dict.fromkeys(calls, float("inf"))
+        for _ in range(args.rounds):
+            for mode, call in calls.items():
+                start = time.perf_counter()
+                call()
+                best[mode] = min(best[mode], time.perf_counter() - start)
+        worker_rss = []
+        if args.workers:
+            usage = workers.map(resource.getrusage, [(resource.RUSAGE_SELF,)] * args.workers)
+            worker_rss = [entry.ru_maxrss / 1024 for entry in usage]
+    result = {
         "best_seconds": best,
         "ratio": {mode: best[mode] / best["forward"] for mode in best},
         "rounds": args.rounds,
     }
+    if args.workers:
+        label = f"{args.workers} workers"
+        result["ratio_same_workers"] = best[f"reverse, {label}"] / best[f"forward, {label}"]
+        result["worker_peak_rss_mib"] = worker_rss
+    return result
 
 
 def cost(args) -> dict:
@@ -285,6 +315,7 @@ def _common(args) -> list[str]:
         "--epsilon", str(args.epsilon),
         "--friction-smoothing", str(args.friction_smoothing),
         "--seed", str(args.seed),
+        "--workers", str(args.workers),
     ]  # fmt: skip
     return [*options, "--float32"] if args.float32 else options
 
@@ -292,7 +323,7 @@ def _common(args) -> list[str]:
 def main() -> None:
     """Command line of the benchmark."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("what", choices=("cost", "agreement", "_measure"))
+    parser.add_argument("what", choices=("cost", "ratios", "agreement", "_measure"))
     parser.add_argument("--mode", choices=MODES)
     parser.add_argument("--controller", default="ptntsmc")
     parser.add_argument("--batch", type=int, default=None)
@@ -304,6 +335,9 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--block", type=int, default=None, help="reverse: checkpoint block")
     parser.add_argument("--rounds", type=int, default=3, help="interleaved timing rounds")
+    parser.add_argument(
+        "--workers", type=int, default=0, help="also time N worker processes (one CPU each)"
+    )
     parser.add_argument("--float32", action="store_true")
     parser.add_argument("--run-per-step", action="store_true", help="also run that mode")
     parser.add_argument("--out", default=None, help="write the JSON here")
@@ -317,7 +351,11 @@ def main() -> None:
     if args.what == "_measure":
         print(json.dumps(_measure(args)), flush=True)
         return
-    result = cost(args) if args.what == "cost" else agreement(args)
+    if args.what == "ratios":  # the interleaved timings of `cost` alone
+        result = {"interleaved": _interleaved(args), **_context(args)}
+        print(json.dumps(result["interleaved"]), flush=True)
+    else:
+        result = cost(args) if args.what == "cost" else agreement(args)
     if args.out is not None:
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
         Path(args.out).write_text(json.dumps(result, indent=2) + "\n")

@@ -14,6 +14,7 @@ import collections
 import re
 from types import SimpleNamespace
 
+import equinox as eqx
 from bench_tune import _setup
 
 from ptsmc_jax._tune import _loss_and_gradient, _loss_value
@@ -50,7 +51,8 @@ def main() -> None:
     )
     system, u0, states, spec, epsilon, smoothing, _ = _setup(setup)
     operands = (u0, epsilon, smoothing, system, states, spec)
-    for label, function in (("loss (forward)", _loss_value), ("gradient", _loss_and_gradient)):
+    gradient = eqx.filter_jit(_loss_and_gradient)
+    for label, function in (("loss (forward)", _loss_value), ("gradient", gradient)):
         hlo = function.lower(*operands).compile().compiled.as_text()
         print(f"{label}:")
         for name, count, shapes in loop_bodies(hlo):

@@ -136,6 +136,20 @@ def register(subparsers) -> None:
         help="run on this many CPUs only (Linux; on a small CPU one is about twice as fast "
         "as two for the gradient: docs/tuning.md)",
     )
+    parser.add_argument(
+        "--workers",
+        type=_positive_int,
+        default=None,
+        help="compute the gradient in this many worker processes, one CPU each, the batch "
+        "shared between them (Linux; docs/tuning.md, 'Several CPUs')",
+    )
+    parser.add_argument(
+        "--chunk-size",
+        type=_positive_int,
+        default=None,
+        help="states per compiled gradient call (default: the batch, or an equal share per "
+        "worker); fix it to get the same result for any --workers",
+    )
     parser.add_argument("--out", required=True, help="output folder")
     parser.set_defaults(run=run)
 
@@ -162,6 +176,7 @@ def build_config(args: argparse.Namespace):
         "learning_rate": args.learning_rate,
         "optimizer": args.optimizer,
         "gradient": args.gradient,
+        "chunk_size": args.chunk_size,
     }
     data |= {key: value for key, value in flags.items() if value is not None}
     if args.parameters is not None:
@@ -222,7 +237,7 @@ def run(args: argparse.Namespace) -> int:
     state = out / TUNE_STATE_FILE
     if state.exists():
         print(f"continuing the interrupted run in {state}", flush=True)
-    result = tune(system, config=config, callback=progress, resume=out)
+    result = tune(system, config=config, callback=progress, resume=out, workers=args.workers)
     paths = save_tuning(out, result)
 
     import matplotlib.pyplot as plt

@@ -19,8 +19,10 @@ through every Euler step. Three things make that gradient meaningful (docs/tunin
   docs/tuning.md has the measurements behind the default.
 """
 
+import contextlib
 import csv
 import dataclasses
+import functools
 import hashlib
 import json
 import math
@@ -51,6 +53,7 @@ from ._params import (
 )
 from ._sweep import _atomic_write, _system_fingerprint
 from ._validation import check_interval, check_nonnegative, check_positive
+from ._workers import CpuWorkers, Stored, check_workers, split
 
 # ---------------------------------------------------------------------------------------------
 # Which parameters are tuned, and how each is kept inside its allowed set.
@@ -568,38 +571,152 @@ def _loss_value(u, epsilon, friction_smoothing, system, initial_states, spec: _R
 
 
 @eqx.filter_jit
-def _loss_and_gradient(u, epsilon, friction_smoothing, system, initial_states, spec):
-    """``(batch loss, gradient, states dropped)``: per-state gradients, outliers dropped.
+def _state_loss_values(u, epsilon, friction_smoothing, system, initial_states, spec):
+    """``(J_b,)`` of every initial state: the per-state forward rollout of the loss."""
+    return (_state_losses(u, epsilon, friction_smoothing, system, initial_states, spec, None),)
+
+
+@eqx.filter_jit
+def _state_values_and_gradients(u, epsilon, friction_smoothing, system, initial_states, spec):
+    """``(J_b, dJ_b/du)`` of every initial state (``(batch,)`` and ``(batch, parameters)``).
 
     Per-state gradients cost what the batch gradient costs (the batch is vmapped either
-    way). A state whose gradient norm exceeds ``spike_factor`` times the batch median slid
-    through a discontinuity the surrogate does not smooth (docs/tuning.md, "Gradients"); it is
-    left out of this step's mean gradient, not of the reported loss.
+    way).
     """
     if spec.gradient == "reverse":
         per_state = jax.value_and_grad(
             lambda v, x0: _state_loss(v, epsilon, friction_smoothing, system, x0, spec, spec.block)
         )
-        values, gradients = jax.vmap(per_state, in_axes=(None, 0))(u, initial_states)
-    else:
-        # Forward mode, one jvp per parameter (what jax.jacfwd does), keeping the values.
-        losses = lambda v: _state_losses(
-            v, epsilon, friction_smoothing, system, initial_states, spec, None
-        )
-        basis = jnp.eye(u.shape[0], dtype=u.dtype)
-        values, tangents = jax.vmap(lambda v: jax.jvp(losses, (u,), (v,)))(basis)
-        values, gradients = values[0], tangents.T
+        return jax.vmap(per_state, in_axes=(None, 0))(u, initial_states)
+    # Forward mode, one jvp per parameter (what jax.jacfwd does), keeping the values.
+    losses = lambda v: _state_losses(
+        v, epsilon, friction_smoothing, system, initial_states, spec, None
+    )
+    basis = jnp.eye(u.shape[0], dtype=u.dtype)
+    values, tangents = jax.vmap(lambda v: jax.jvp(losses, (u,), (v,)))(basis)
+    return values[0], tangents.T
+
+
+@functools.partial(jax.jit, static_argnums=2)
+def _combine_state_gradients(values, gradients, spike_factor: float | None):
+    """``(batch loss, gradient, states dropped)`` from the per-state results.
+
+    A state whose gradient norm exceeds ``spike_factor`` times the batch median slid
+    through a discontinuity the surrogate does not smooth (docs/tuning.md, "Gradients"); it is
+    left out of this step's mean gradient, not of the reported loss.
+    """
     value = jnp.mean(values)
     finite = jnp.isfinite(values) & jnp.all(jnp.isfinite(gradients), axis=1)
     norms = jnp.where(finite, jnp.linalg.norm(gradients, axis=1), jnp.nan)
     keep = finite
-    if spec.spike_factor is not None:
-        keep = keep & (norms <= spec.spike_factor * jnp.nanmedian(norms))
+    if spike_factor is not None:
+        keep = keep & (norms <= spike_factor * jnp.nanmedian(norms))
     kept = jnp.sum(keep)
     gradient = jnp.sum(jnp.where(keep[:, None], gradients, 0.0), axis=0) / jnp.maximum(kept, 1)
     # NaN gradients with a NaN loss, so that optax.apply_if_finite skips the update.
     gradient = jnp.where(jnp.isfinite(value) & (kept > 0), gradient, jnp.nan)
     return value, gradient, values.shape[0] - kept
+
+
+_PER_STATE = {"loss": _state_loss_values, "gradient": _state_values_and_gradients}
+
+
+def _chunked(kind, u, epsilon, friction_smoothing, system, initial_states, spec, chunk_size):
+    """`_PER_STATE` ``[kind]`` of ``chunk_size`` states at a time, as NumPy arrays (what a
+    worker process runs on its share of the batch)."""
+    function = _PER_STATE[kind]
+    results = [
+        function(u, epsilon, friction_smoothing, system, initial_states[i : i + chunk_size], spec)
+        for i in range(0, initial_states.shape[0], chunk_size)
+    ]
+    return tuple(
+        np.concatenate([np.asarray(r[k]) for r in results]) for k in range(len(results[0]))
+    )
+
+
+def _per_state(
+    kind: str,
+    u,
+    epsilon,
+    friction_smoothing,
+    system,
+    initial_states,
+    spec,
+    workers: CpuWorkers | None = None,
+    chunk_size: int | None = None,
+) -> tuple[Array, ...]:
+    """The per-state results of `_PER_STATE` ``[kind]``, ``chunk_size`` states at a time (the
+    whole batch for ``None``, or an equal share per worker), in this process or with the
+    chunks dealt in contiguous groups to ``workers``.
+
+    Each state's result depends on that state and on the shape of its chunk alone, so for a
+    given ``chunk_size`` the results are the same for any number of workers.
+    """
+    count = initial_states.shape[0]
+    function = _PER_STATE[kind]
+    if workers is None and chunk_size is None:
+        return function(u, epsilon, friction_smoothing, system, initial_states, spec)
+    parts = 1 if workers is None else len(workers)
+    chunk = -(-count // parts) if chunk_size is None else chunk_size
+    groups = split(-(-count // chunk), min(parts, -(-count // chunk)))
+    slices = [slice(g.start * chunk, min(g.stop * chunk, count)) for g in groups]
+    if workers is None:
+        results = [
+            _chunked(
+                kind, u, epsilon, friction_smoothing, system, initial_states[part], spec, chunk
+            )
+            for part in slices
+        ]
+    else:
+        # The system and spec go to the workers once (`CpuWorkers.store`), again if changed.
+        if workers.stored.get("system") is not system or workers.stored.get("spec") != spec:
+            workers.store("system", system)
+            workers.store("spec", spec)
+        shares = [
+            (
+                kind,
+                u,
+                epsilon,
+                friction_smoothing,
+                Stored("system"),
+                initial_states[part],
+                Stored("spec"),
+                chunk,
+            )
+            for part in slices
+        ]
+        results = workers.map(_chunked, shares)
+    return tuple(
+        jnp.asarray(np.concatenate([result[k] for result in results]))
+        for k in range(len(results[0]))
+    )
+
+
+def _loss_and_gradient(
+    u,
+    epsilon,
+    friction_smoothing,
+    system,
+    initial_states,
+    spec,
+    workers: CpuWorkers | None = None,
+    chunk_size: int | None = None,
+):
+    """``(batch loss, gradient, states dropped)`` of the training batch: the per-state results
+    of `_state_values_and_gradients` (`_per_state`), then `_combine_state_gradients`.
+    Benchmarks compile it whole with ``eqx.filter_jit``."""
+    values, gradients = _per_state(
+        "gradient",
+        u,
+        epsilon,
+        friction_smoothing,
+        system,
+        initial_states,
+        spec,
+        workers,
+        chunk_size,
+    )
+    return _combine_state_gradients(values, gradients, spec.spike_factor)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -634,6 +751,11 @@ class TuneConfig:
     A training state whose gradient norm exceeds ``spike_factor`` times the batch median is
     left out of that step's gradient (``None``: never; history column ``dropped``); a step
     with a non-finite loss (a diverged rollout) is skipped.
+    ``chunk_size``: the training gradient is computed ``chunk_size`` states at a time, one
+    compiled program per chunk shape (``None``: the whole batch at once, or an equal share
+    per worker of `tune`). XLA vectorises a batch by its shape, so the last bits of a state's
+    result depend on the chunk it is computed in; fixing ``chunk_size`` makes a run give the
+    same result for any number of workers.
     ``lower_bounds``: gains kept above a bound by their reparametrisation
     (`resolve_lower_bounds`; default: the switching gain above the plant's disturbance
     bound, ``{}``: none).
@@ -659,6 +781,7 @@ class TuneConfig:
     gradient: str = "reverse"
     spike_factor: float | None = 100.0
     checkpoint_every: int | None = None
+    chunk_size: int | None = None
     evaluation_t1: float = 2.0
     evaluation_dt: float = 1e-4
     loss: TuningLoss = dataclasses.field(default_factory=TuningLoss)
@@ -727,6 +850,19 @@ class TuneConfig:
                     f"checkpoint_every = {self.checkpoint_every!r} is not allowed: it must "
                     f"divide the number of steps {steps}"
                 )
+        if self.chunk_size is not None:
+            if isinstance(self.chunk_size, bool) or not isinstance(self.chunk_size, int):
+                raise ValueError(
+                    f"chunk_size = {self.chunk_size!r} is not allowed: it must be an integer"
+                )
+            check_interval(
+                "chunk_size",
+                self.chunk_size,
+                lower=1,
+                upper=self.batch_size,
+                lower_open=False,
+                upper_open=False,
+            )
         if isinstance(self.loss, Mapping):
             object.__setattr__(self, "loss", TuningLoss(**self.loss))
 
@@ -914,6 +1050,7 @@ def tune(
     epsilon_schedule: optax.Schedule | None = None,
     callback: Callable[[int, float, dict[str, float]], None] | None = None,
     resume: str | Path | None = None,
+    workers: int | None = None,
 ) -> TuneResult:
     """Tune the gains of ``system`` by gradient descent on the `TuningLoss` of its rollout.
 
@@ -938,10 +1075,18 @@ def tune(
     the result of an uninterrupted run (a different system or configuration raises
     ``ValueError``; a custom ``optimizer`` or ``epsilon_schedule`` is the caller's to keep
     the same). ``ptsmc tune`` passes its ``--out``.
+
+    ``workers``: compute the training gradient in that many worker processes, each pinned to
+    one CPU of this process and given an equal share of the batch (`CpuWorkers`); ``None``
+    computes it in this process. XLA:CPU gains nothing from a second core on this loop's
+    small kernels, separate processes do (docs/tuning.md, "Several CPUs"). Each state's
+    result depends on that state alone, so the result is the same for any number of workers.
     Raises ``ValueError`` for bad input (unknown or predefined names, invalid initial gains,
     bad configuration).
     """
     config = TuneConfig() if config is None else config
+    if workers is not None:
+        check_workers(workers)
     if isinstance(system, str):
         system = paper_example(system)
     names = resolve_parameters(system, config.parameters)
@@ -997,55 +1142,88 @@ def tune(
         skipped_steps, step_times = saved["skipped_steps"], saved["step_times"]
         compile_time = saved["compile_time"]
     compiled_here = False
-    for step in range(first_step, config.steps):
-        epsilon = float(jnp.asarray(schedule(step)))
-        start = time.perf_counter()
-        value, gradient, dropped = _loss_and_gradient(
-            u, jnp.asarray(epsilon, dtype=float), smoothing, system, train_states, spec
-        )
-        value = jax.block_until_ready(value)
-        elapsed = time.perf_counter() - start
-        if not compiled_here:  # the first call of this process compiles
-            compiled_here = True
-            compile_time = elapsed if compile_time is None else compile_time
-        else:
-            step_times.append(elapsed)
-        norm = float(jnp.linalg.norm(gradient))
-        skipped = not (math.isfinite(float(value)) and math.isfinite(norm))
-        skipped_steps += skipped
-        record(step, epsilon, value, norm, skipped, int(dropped))
-        updates, state = transformation.update(gradient, state, u)
-        u = jnp.asarray(optax.apply_updates(u, updates))
-        if state_path is not None:
-            _write_tune_state(
-                state_path,
-                fingerprint,
-                next_step=step + 1,
-                u=u,
-                optimizer_state=state,
-                history=history,
-                skipped_steps=skipped_steps,
-                step_times=step_times,
-                compile_time=compile_time,
+    with contextlib.ExitStack() as pool:
+        pool_workers = None if workers is None else pool.enter_context(CpuWorkers(workers))
+        for step in range(first_step, config.steps):
+            epsilon = float(jnp.asarray(schedule(step)))
+            start = time.perf_counter()
+            value, gradient, dropped = _loss_and_gradient(
+                u,
+                jnp.asarray(epsilon, dtype=float),
+                smoothing,
+                system,
+                train_states,
+                spec,
+                pool_workers,
+                config.chunk_size,
             )
-        if callback is not None:
-            current = {key: float(v) for key, v in to_constrained(names, u, bounds).items()}
-            callback(step, float(value), current)
+            value = jax.block_until_ready(value)
+            elapsed = time.perf_counter() - start
+            if not compiled_here:  # the first call of this process compiles
+                compiled_here = True
+                compile_time = elapsed if compile_time is None else compile_time
+            else:
+                step_times.append(elapsed)
+            norm = float(jnp.linalg.norm(gradient))
+            skipped = not (math.isfinite(float(value)) and math.isfinite(norm))
+            skipped_steps += skipped
+            record(step, epsilon, value, norm, skipped, int(dropped))
+            updates, state = transformation.update(gradient, state, u)
+            u = jnp.asarray(optax.apply_updates(u, updates))
+            if state_path is not None:
+                _write_tune_state(
+                    state_path,
+                    fingerprint,
+                    next_step=step + 1,
+                    u=u,
+                    optimizer_state=state,
+                    history=history,
+                    skipped_steps=skipped_steps,
+                    step_times=step_times,
+                    compile_time=compile_time,
+                )
+            if callback is not None:
+                current = {key: float(v) for key, v in to_constrained(names, u, bounds).items()}
+                callback(step, float(value), current)
 
-    epsilon_end = config.epsilon_end
-    if epsilon_schedule is not None:
-        epsilon_end = float(jnp.asarray(epsilon_schedule(config.steps)))
-    final_value, final_gradient, final_dropped = _loss_and_gradient(
-        u, jnp.asarray(epsilon_end, dtype=float), smoothing, system, train_states, spec
-    )
-    final_norm = float(jnp.linalg.norm(final_gradient))
-    record(config.steps, epsilon_end, final_value, final_norm, False, int(final_dropped))
+        epsilon_end = config.epsilon_end
+        if epsilon_schedule is not None:
+            epsilon_end = float(jnp.asarray(epsilon_schedule(config.steps)))
+        final_value, final_gradient, final_dropped = _loss_and_gradient(
+            u,
+            jnp.asarray(epsilon_end, dtype=float),
+            smoothing,
+            system,
+            train_states,
+            spec,
+            pool_workers,
+            config.chunk_size,
+        )
+        final_norm = float(jnp.linalg.norm(final_gradient))
+        record(config.steps, epsilon_end, final_value, final_norm, False, int(final_dropped))
 
-    u0 = to_unconstrained(names, initial_values, bounds)
-    end = jnp.asarray(epsilon_end, dtype=float)
+        u0 = to_unconstrained(names, initial_values, bounds)
+        end = jnp.asarray(epsilon_end, dtype=float)
 
-    def surrogate_loss(vector, states):
-        return float(_loss_value(vector, end, smoothing, system, states, spec))
+        def surrogate_loss(vector, states):
+            (values,) = _per_state(
+                "loss",
+                vector,
+                end,
+                smoothing,
+                system,
+                states,
+                spec,
+                pool_workers,
+                config.chunk_size,
+            )
+            return float(np.mean(np.asarray(values)))
+
+        surrogate_losses = {
+            f"{label}_loss_{when}": surrogate_loss(vector, states)
+            for label, states in (("train", train_states), ("heldout", heldout_states))
+            for when, vector in (("before", u0), ("after", u))
+        }
 
     tuned_values = {key: float(v) for key, v in to_constrained(names, u, bounds).items()}
     tuned = with_parameters(system, tuned_values)
@@ -1069,6 +1247,7 @@ def tune(
         "gradient": config.gradient,
         "checkpoint_block": block if config.gradient == "reverse" else None,
         "rollout_steps": num_steps,
+        "workers": workers,
         "first_step_seconds": compile_time,
         "mean_step_seconds": float(np.mean(step_times)) if step_times else None,
         "skipped_steps": int(skipped_steps),
@@ -1082,10 +1261,7 @@ def tune(
         parameters=tuned_values,
         initial_parameters={key: initial_values[key] for key in names},
         history={key: np.asarray(values) for key, values in history.items()},
-        train_loss_before=surrogate_loss(u0, train_states),
-        train_loss_after=surrogate_loss(u, train_states),
-        heldout_loss_before=surrogate_loss(u0, heldout_states),
-        heldout_loss_after=surrogate_loss(u, heldout_states),
+        **surrogate_losses,
         evaluation=evaluation,
         surrogate_evaluation=surrogate_evaluation,
         stats=stats,

@@ -349,3 +349,26 @@ def test_cpus_restricts_the_process_affinity():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "1"
+
+
+def test_workers_give_the_result_of_one_process(tmp_path, capsys):
+    # For a fixed chunk size each state's result depends on that state and its chunk's shape
+    # alone, so worker processes give the in-process result bit for bit.
+    if not hasattr(os, "sched_setaffinity"):
+        pytest.skip("worker processes are pinned with os.sched_setaffinity (Linux)")
+    config = dataclasses.replace(CONFIG, chunk_size=2, steps=2)
+    here = pj.tune("ptntsmc", config=config)
+    workers = min(2, len(os.sched_getaffinity(0)))
+    there = pj.tune("ptntsmc", config=config, workers=workers)
+    assert here.stats["workers"] is None and there.stats["workers"] == workers
+    assert there.parameters == here.parameters
+    for key, values in here.history.items():
+        np.testing.assert_array_equal(there.history[key], values, err_msg=key)
+    assert there.train_loss_after == here.train_loss_after
+    assert there.heldout_loss_after == here.heldout_loss_after
+    for bad in (0, 5, 1.5):
+        with pytest.raises(ValueError, match="chunk_size"):
+            dataclasses.replace(CONFIG, chunk_size=bad)
+    too_many = str(len(os.sched_getaffinity(0)) + 1)
+    assert cli.main(["tune", "--workers", too_many, "--out", str(tmp_path)]) == 2
+    assert "workers" in capsys.readouterr().err
