@@ -50,6 +50,14 @@ def register(subparsers) -> None:
     parser.add_argument("--float32", action="store_true", help="run in float32 (default float64)")
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     parser.add_argument("--no-figures", action="store_true", help="skip the two figures")
+    parser.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        metavar="W",
+        help="compute the chunks in W worker processes, one CPU each (Linux; same results, "
+        "faster on a CPU: docs/sweeps.md)",
+    )
     parser.add_argument("--out", required=True, metavar="DIR", help="output folder")
     parser.set_defaults(run=run)
 
@@ -132,6 +140,7 @@ def run(args: argparse.Namespace) -> int:
             out=args.out,
             progress=not args.no_progress,
             config=command,
+            workers=args.workers,
         )
     except KeyboardInterrupt:
         print(

@@ -12,6 +12,7 @@ one), and the same code runs on one CPU, several GPUs or several hosts through
 finds and gives results identical to an uninterrupted run (docs/sweeps.md).
 """
 
+import contextlib
 import dataclasses
 import hashlib
 import json
@@ -41,6 +42,7 @@ from ._reaching import PredefinedTimeReachingLaw
 from ._samplers import AbstractSampler, BoxSampler
 from ._surface import PredefinedTimeSurface
 from ._validation import check_positive
+from ._workers import CpuWorkers, Stored, available_cpus, check_workers
 
 #: The columns of ``results.csv``, in order (docs/sweeps.md describes each).
 CSV_COLUMNS: tuple[str, ...] = (
@@ -287,6 +289,37 @@ class _BatchRunner:
         ]
 
 
+#: The `_BatchRunner` of a worker process, for the sweep it was last given (see `_in_worker`).
+_WORKER_RUNNER: dict[str, Any] = {}
+
+
+def _in_worker(sweep_job, states: np.ndarray | None = None):
+    """In a worker process: the metrics of one padded chunk (or, for ``states=None``, the
+    compile time), by the one-device `_BatchRunner` program built once per sweep."""
+    if _WORKER_RUNNER.get("job") is not sweep_job:
+        system, options, dtype, chunk_size = sweep_job
+        runner = _BatchRunner(system, options, jnp.dtype(dtype), chunk_size, jax.devices()[:1])
+        _WORKER_RUNNER.update(job=sweep_job, runner=runner)
+    runner = _WORKER_RUNNER["runner"]
+    return runner.compile_time if states is None else runner([states])[0]
+
+
+class _WorkerRunner:
+    """`_BatchRunner`'s one-device program in worker processes pinned to one CPU each
+    (`CpuWorkers`), one chunk per worker at a time: the same metrics, bit for bit, as one
+    process, and on a CPU faster than its kernels split over all cores (docs/sweeps.md)."""
+
+    def __init__(self, system, options, dtype, chunk_size, workers: CpuWorkers):
+        self.workers = workers
+        self.devices = [f"worker on CPU {cpu}" for cpu in workers.cpus]
+        workers.store("sweep", (system, options, dtype.name, chunk_size))
+        self.compile_time = max(workers.map(_in_worker, [(Stored("sweep"),)] * len(workers)))
+
+    def __call__(self, chunks: Sequence[np.ndarray]) -> list[dict[str, np.ndarray]]:
+        """The metrics of up to one padded chunk per worker, chunk ``j`` on worker ``j``."""
+        return self.workers.map(_in_worker, [(Stored("sweep"), chunk) for chunk in chunks])
+
+
 # ------------------------------------------------------------------------- files and resumption
 
 
@@ -415,6 +448,7 @@ def sweep(
     devices: Sequence[Any] | None = None,
     progress: bool = True,
     config: Mapping[str, Any] | None = None,
+    workers: int | None = None,
 ) -> SweepResult:
     """Simulate ``system`` from ``n`` initial states and return their metrics (SPEC section 7).
 
@@ -435,6 +469,12 @@ def sweep(
     configuration continues from the chunks it finds (a different configuration raises
     ``ValueError``). ``config`` is extra JSON-able data recorded in meta.json (e.g. the
     command line). ``progress`` shows a tqdm bar with trajectories per second and ETA.
+
+    ``workers``: compute the chunks in that many worker processes, each pinned to one CPU of
+    this process (`CpuWorkers`), instead of on ``devices``: one chunk per worker at a time,
+    each by the same one-device program, so the results are the same bit for bit. On a CPU
+    this is faster than one process, whose XLA splits every small kernel over all cores
+    (docs/sweeps.md, "Several CPUs"). Not with several JAX processes.
     """
     wall_start = time.perf_counter()
     sampler = BoxSampler() if sampler is None else sampler
@@ -458,6 +498,14 @@ def sweep(
             f"dtype = {dtype} needs 64-bit JAX: set jax.config.update('jax_enable_x64', True)"
         )
     solver = diffrax.Euler() if solver is None else solver
+    if workers is not None:
+        check_workers(workers)
+        if devices is not None:
+            raise ValueError("devices and workers are not allowed together: give one of them")
+        if jax.process_count() > 1:
+            raise ValueError(
+                f"workers = {workers!r} is not allowed with {jax.process_count()} JAX processes"
+            )
     devices = list(jax.devices() if devices is None else devices)
     options = _Options(
         t0=float(t0),
@@ -507,7 +555,18 @@ def sweep(
     resumed_chunks = len(finished)
 
     todo = [i for i in range(num_chunks) if i not in finished]
-    runner = _BatchRunner(system, options, dtype, chunk_size, devices) if todo else None
+    stack = contextlib.ExitStack()
+    runner: _BatchRunner | _WorkerRunner | None = None
+    if todo and workers is not None:
+        pool = stack.enter_context(CpuWorkers(workers))
+        try:
+            runner = _WorkerRunner(system, options, dtype, chunk_size, pool)
+        except BaseException:
+            stack.close()
+            raise
+    elif todo:
+        runner = _BatchRunner(system, options, dtype, chunk_size, devices)
+    parallel = len(devices) if workers is None else workers
     reference = system.reference(options.t0)
     offset = np.array([float(reference.position), float(reference.velocity)])
 
@@ -540,10 +599,10 @@ def sweep(
             )
         return states, errors
 
-    with bar:
-        # One chunk per device at a time; every chunk is padded to chunk_size states.
-        for first in range(0, len(todo), len(devices)):
-            group = todo[first : first + len(devices)]
+    with stack, bar:
+        # One chunk per device (worker) at a time; every chunk is padded to chunk_size states.
+        for first in range(0, len(todo), parallel):
+            group = todo[first : first + parallel]
             points = [initial_points(i) for i in group]
             padded = [
                 np.concatenate([states, np.repeat(states[-1:], chunk_size - len(states), 0)])
@@ -583,9 +642,12 @@ def sweep(
         "diverged": int(np.sum(gathered["result"] != int(RolloutResult.successful._value))),
         "versions": _versions(),
         "backend": jax.default_backend(),
-        "device_count": len(devices),
+        "device_count": len(devices) if workers is None else workers,
         "process_count": jax.process_count(),
-        "devices": [str(device) for device in devices],
+        "workers": workers,
+        "devices": [str(device) for device in devices]
+        if workers is None
+        else [f"worker on CPU {cpu}" for cpu in available_cpus()[:workers]],
         "resumed_chunks": resumed_chunks,
         "computed_states": computed_states,
         "compile_time_s": None if runner is None else runner.compile_time,

@@ -262,6 +262,23 @@ def test_two_processes_through_jax_distributed(exact_sweep, tmp_path):
     _same(distributed, exact_sweep)
 
 
+@pytest.mark.skipif(not hasattr(os, "sched_setaffinity"), reason="workers pin CPUs (Linux)")
+def test_worker_processes_equal_one_process(exact_system, exact_sweep, tmp_path):
+    workers = min(2, len(os.sched_getaffinity(0)))
+    result = _run_sweep(exact_system, out=tmp_path, workers=workers)
+    assert result.meta["workers"] == workers and exact_sweep.meta["workers"] is None
+    _same(result, exact_sweep)
+    # A chunk lost and recomputed in this process fits the workers' chunks bit for bit.
+    (tmp_path / "chunks" / "chunk_00001.npz").unlink()
+    resumed = _run_sweep(exact_system, out=tmp_path)
+    assert resumed.meta["resumed_chunks"] == 2
+    _same(resumed, exact_sweep)
+    with pytest.raises(ValueError, match="devices and workers"):
+        _run_sweep(exact_system, workers=1, devices=jax.devices())
+    with pytest.raises(ValueError, match="workers = 0 is not allowed"):
+        _run_sweep(exact_system, workers=0)
+
+
 # ------------------------------------------------------------------------ divergence, files
 
 
