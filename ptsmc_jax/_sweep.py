@@ -17,11 +17,8 @@ import dataclasses
 import hashlib
 import json
 import math
-import os
 import platform
-import re
 import sys
-import tempfile
 import time
 from collections.abc import Mapping, Sequence
 from importlib import metadata
@@ -38,6 +35,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec, SingleDeviceShardin
 from ._closed_loop import ClosedLoop
 from ._integrate import RolloutResult, step_count
 from ._params import controller_name, get_parameters
+from ._persistence import atomic_write, system_fingerprint
 from ._reaching import PredefinedTimeReachingLaw
 from ._samplers import AbstractSampler, BoxSampler
 from ._surface import PredefinedTimeSurface
@@ -323,23 +321,8 @@ class _WorkerRunner:
 # ------------------------------------------------------------------------- files and resumption
 
 
-def _atomic_write(path: Path, write) -> None:
-    """Write through ``write(file)`` to a temporary file beside ``path``, then rename it."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(handle, "wb") as file:
-            write(file)
-            file.flush()
-            os.fsync(file.fileno())
-        os.replace(temporary, path)
-    except BaseException:
-        Path(temporary).unlink(missing_ok=True)
-        raise
-
-
 def _write_chunk(path: Path, arrays: Mapping[str, np.ndarray]) -> None:
-    _atomic_write(path, lambda file: np.savez(file, **arrays))  # pyright: ignore[reportArgumentType]
+    atomic_write(path, lambda file: np.savez(file, **arrays))  # pyright: ignore[reportArgumentType]
 
 
 def _read_chunk(path: Path, start: int, stop: int) -> dict[str, np.ndarray] | None:
@@ -353,16 +336,6 @@ def _read_chunk(path: Path, start: int, stop: int) -> dict[str, np.ndarray] | No
     if bounds is None or tuple(int(b) for b in bounds) != (start, stop):
         return None
     return arrays
-
-
-def _system_fingerprint(system: ClosedLoop) -> str:
-    leaves, treedef = jax.tree.flatten(system)
-    digest = hashlib.sha256(re.sub(r" at 0x[0-9a-fA-F]+", "", str(treedef)).encode())
-    for leaf in leaves:
-        array = np.asarray(leaf)
-        digest.update(str((array.dtype, array.shape)).encode())
-        digest.update(array.tobytes())
-    return digest.hexdigest()
 
 
 def _jsonable(value: Any) -> Any:
@@ -535,7 +508,7 @@ def sweep(
     }
     fingerprint = hashlib.sha256(
         json.dumps(_jsonable(run_config), sort_keys=True).encode()
-        + _system_fingerprint(system).encode()
+        + system_fingerprint(system).encode()
     ).hexdigest()
     is_writer = jax.process_index() == 0
     out = None if out is None else Path(out)
@@ -704,7 +677,7 @@ def _claim_output(out: Path, run_config: dict, fingerprint: str, is_writer: bool
     if is_writer:
         content = {"fingerprint": fingerprint, "config": _jsonable(run_config)}
         text = json.dumps(content, indent=2) + "\n"
-        _atomic_write(record, lambda file: file.write(text.encode()))
+        atomic_write(record, lambda file: file.write(text.encode()))
 
 
 # ------------------------------------------------------------------------------ saving, loading
@@ -732,16 +705,16 @@ def save_sweep(out: str | Path, result: SweepResult) -> None:
             fmt=["%.17g"] * (len(CSV_COLUMNS) - 1) + ["%d"],
         )
 
-    _atomic_write(out / "results.csv", write_csv)
+    atomic_write(out / "results.csv", write_csv)
     arrays = {
         "initial_states": result.initial_states,
         "initial_errors": result.initial_errors,
         **{name: getattr(result, name) for name in _METRICS},
         "result": result.result,
     }
-    _atomic_write(out / "results.npz", lambda file: np.savez(file, **arrays))
+    atomic_write(out / "results.npz", lambda file: np.savez(file, **arrays))
     text = json.dumps(_jsonable(result.meta), indent=2) + "\n"
-    _atomic_write(out / "meta.json", lambda file: file.write(text.encode()))
+    atomic_write(out / "meta.json", lambda file: file.write(text.encode()))
 
 
 def load_sweep(out: str | Path) -> SweepResult:

@@ -51,7 +51,7 @@ from ._params import (
     switching_gain_name,
     with_parameters,
 )
-from ._sweep import _atomic_write, _system_fingerprint
+from ._persistence import atomic_write, system_fingerprint
 from ._validation import check_interval, check_nonnegative, check_positive
 from ._workers import CpuWorkers, Stored, check_workers, split
 
@@ -982,7 +982,7 @@ TUNE_STATE_FILE = "tune_state.npz"
 
 def _run_fingerprint(system, config, optimizer, epsilon_schedule) -> str:
     """What a resumed run must share with the interrupted one: system, configuration, x64."""
-    digest = hashlib.sha256(_system_fingerprint(system).encode())
+    digest = hashlib.sha256(system_fingerprint(system).encode())
     digest.update(json.dumps(_json_ready(config.to_dict()), sort_keys=True).encode())
     custom = (optimizer is not None, epsilon_schedule is not None)
     digest.update(repr((custom, bool(jax.config.read("jax_enable_x64")))).encode())
@@ -1005,7 +1005,7 @@ def _write_tune_state(path: Path, fingerprint: str, **fields: Any) -> None:
         arrays[f"optimizer_{i}"] = np.asarray(leaf)
     for i, values in enumerate(fields["history"].values()):
         arrays[f"history_{i}"] = np.asarray(values, dtype=float)
-    _atomic_write(path, lambda file: np.savez(file, **arrays))  # pyright: ignore[reportArgumentType]
+    atomic_write(path, lambda file: np.savez(file, **arrays))  # pyright: ignore[reportArgumentType]
 
 
 def _read_tune_state(path: Path, fingerprint: str, optimizer_state: Any) -> dict[str, Any]:
