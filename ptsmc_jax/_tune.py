@@ -660,31 +660,18 @@ def _per_state(
     chunk = -(-count // parts) if chunk_size is None else chunk_size
     groups = split(-(-count // chunk), min(parts, -(-count // chunk)))
     slices = [slice(g.start * chunk, min(g.stop * chunk, count)) for g in groups]
-    if workers is None:
-        results = [
-            _chunked(
-                kind, u, epsilon, friction_smoothing, system, initial_states[part], spec, chunk
-            )
-            for part in slices
-        ]
-    else:
+    system_argument, spec_argument = system, spec
+    if workers is not None:
         # The system and spec go to the workers once (`CpuWorkers.store`), again if changed.
         if workers.stored.get("system") is not system or workers.stored.get("spec") != spec:
             workers.store("system", system)
             workers.store("spec", spec)
-        shares = [
-            (
-                kind,
-                u,
-                epsilon,
-                friction_smoothing,
-                Stored("system"),
-                initial_states[part],
-                Stored("spec"),
-                chunk,
-            )
-            for part in slices
-        ]
+        system_argument, spec_argument = Stored("system"), Stored("spec")
+    common = (kind, u, epsilon, friction_smoothing, system_argument)
+    shares = [(*common, initial_states[part], spec_argument, chunk) for part in slices]
+    if workers is None:
+        results = [_chunked(*share) for share in shares]
+    else:
         results = workers.map(_chunked, shares)
     return tuple(
         jnp.asarray(np.concatenate([result[k] for result in results]))
@@ -1144,11 +1131,10 @@ def tune(
     compiled_here = False
     with contextlib.ExitStack() as pool:
         pool_workers = None if workers is None else pool.enter_context(CpuWorkers(workers))
-        for step in range(first_step, config.steps):
-            epsilon = float(jnp.asarray(schedule(step)))
-            start = time.perf_counter()
-            value, gradient, dropped = _loss_and_gradient(
-                u,
+
+        def batch_gradient(vector: Array, epsilon: float):
+            return _loss_and_gradient(
+                vector,
                 jnp.asarray(epsilon, dtype=float),
                 smoothing,
                 system,
@@ -1157,6 +1143,11 @@ def tune(
                 pool_workers,
                 config.chunk_size,
             )
+
+        for step in range(first_step, config.steps):
+            epsilon = float(jnp.asarray(schedule(step)))
+            start = time.perf_counter()
+            value, gradient, dropped = batch_gradient(u, epsilon)
             value = jax.block_until_ready(value)
             elapsed = time.perf_counter() - start
             if not compiled_here:  # the first call of this process compiles
@@ -1189,16 +1180,7 @@ def tune(
         epsilon_end = config.epsilon_end
         if epsilon_schedule is not None:
             epsilon_end = float(jnp.asarray(epsilon_schedule(config.steps)))
-        final_value, final_gradient, final_dropped = _loss_and_gradient(
-            u,
-            jnp.asarray(epsilon_end, dtype=float),
-            smoothing,
-            system,
-            train_states,
-            spec,
-            pool_workers,
-            config.chunk_size,
-        )
+        final_value, final_gradient, final_dropped = batch_gradient(u, epsilon_end)
         final_norm = float(jnp.linalg.norm(final_gradient))
         record(config.steps, epsilon_end, final_value, final_norm, False, int(final_dropped))
 
