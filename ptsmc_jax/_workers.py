@@ -144,8 +144,9 @@ class CpuWorkers:
     def store(self, key: str, value: Any) -> None:
         """Leave ``value`` in every worker under ``key``, for `Stored` arguments of `map`.
 
-        Send large or structured arguments once this way: an object unpickled afresh at every
-        call is a new object to ``jax.jit``'s cache, which then traces the function again.
+        For arguments that stay the same over many calls (a closed loop, a rollout
+        specification): they are not pickled again at every call, and a worker sees the same
+        object each time, so it can keep what it built from it (the sweep's compiled runner).
         """
         for request in self._requests:
             request.send((None, (key, value)))
