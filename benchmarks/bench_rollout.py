@@ -298,7 +298,7 @@ def ratio_by_size(args) -> tuple[str, list[dict]]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser = argparse.ArgumentParser(description=(__doc__ or "").split("\n\n")[0])
     parser.add_argument("--n", type=int, default=2048, help="initial states (default 2048)")
     parser.add_argument("--horizon", type=float, default=1.0, help="t1 in seconds (default 1)")
     parser.add_argument("--dt", type=float, default=1e-3, help="fixed step (default 1e-3)")

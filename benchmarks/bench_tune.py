@@ -322,7 +322,7 @@ def _common(args) -> list[str]:
 
 def main() -> None:
     """Command line of the benchmark."""
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     parser.add_argument("what", choices=("cost", "ratios", "agreement", "_measure"))
     parser.add_argument("--mode", choices=MODES)
     parser.add_argument("--controller", default="ptntsmc")

@@ -103,6 +103,14 @@ def check_against_toolkit(constants: PaperConstants = CONSTANTS) -> None:
 
     system = ptsmc_jax.paper_example("ptntsmc", "enn")
     plant, controller, enn = system.plant, system.controller, system.approximator
+    # The paper's example is made of these pieces (and the checks below need their fields).
+    assert isinstance(plant, ptsmc_jax.SingleJointArm)
+    assert isinstance(plant.friction, ptsmc_jax.StribeckFriction)
+    assert isinstance(controller, ptsmc_jax.SlidingModeController)
+    assert isinstance(controller.surface, ptsmc_jax.PredefinedTimeSurface)
+    assert isinstance(controller.reaching_law, ptsmc_jax.PredefinedTimeReachingLaw)
+    assert isinstance(enn, ptsmc_jax.EmotionalNN)
+    assert isinstance(system.reference, ptsmc_jax.SinusoidalReference)
     friction, rates = plant.friction, system.adaptation.rates
     centres, widths = constants.enn_grid()
     pairs = {

@@ -76,7 +76,7 @@ def hlo_report(hlo: str) -> str:
 def trace_report(rollout: CompiledRollout, steps: int, top: int = 25) -> str:
     """Per-kernel median time per step from a ``jax.profiler`` trace of one run."""
     import jax
-    from jax._src.lib import _profile_data
+    from jax._src.lib import _profile_data  # pyright: ignore[reportAttributeAccessIssue]
 
     with tempfile.TemporaryDirectory() as folder:
         with jax.profiler.trace(folder):
@@ -217,7 +217,7 @@ def solvers_report(x0, t1, dt, repeats: int) -> str:
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser = argparse.ArgumentParser(description=(__doc__ or "").split("\n\n")[0])
     parser.add_argument("--n", type=int, default=2048)
     parser.add_argument("--horizon", type=float, default=0.5)
     parser.add_argument("--dt", type=float, default=1e-3)
