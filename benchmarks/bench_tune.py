@@ -14,8 +14,10 @@ process so that peak memory is its own:
 It reports compile time (``lower`` + ``compile``, wall and CPU), the wall time of one call
 after a warm-up call, XLA's temporary buffer size and the process's peak resident memory.
 Then, in one process, the best of ``--rounds`` interleaved calls of forward, reverse, forward
-mode and the rollout with metrics (what ``simulate``/``sweep`` run), and their ratios to the
-forward rollout: interleaving lets load from other processes hit every mode alike. With
+mode, the loss with the metrics of SPEC section 7 (``evaluate_gains``) and the rollout
+``simulate`` and ``sweep`` run (``ClosedLoop.rollout`` with its metrics, vmapped), and their
+ratios to the forward rollout: interleaving lets load from other processes hit every mode
+alike. With
 ``--workers N``, also the forward loss and the gradient computed by N worker processes, one
 CPU each (``tune(..., workers=N)``, ``ptsmc tune --workers N``), and the gradient-to-forward
 ratio with the same workers for both.
@@ -170,10 +172,12 @@ def _interleaved(args) -> dict:
     processes pinned to one CPU each (`tune`'s ``workers``), the batch shared between them."""
     import contextlib
 
+    import diffrax
     import equinox as eqx
     import jax
 
     import ptsmc_jax as pt
+    from ptsmc_jax._sweep import _Options, _rollout_metrics
     from ptsmc_jax._tune import _loss_and_gradient, _loss_value, _per_state
     from ptsmc_jax._workers import CpuWorkers
 
@@ -191,12 +195,18 @@ def _interleaved(args) -> dict:
         calls[mode] = lambda compiled=compiled, operands=operands: jax.block_until_ready(
             compiled(*operands)
         )
-    # What simulate/sweep run: the rollout with the metrics of SPEC section 7 at every step.
+    # The loss with the metrics of SPEC section 7 at every step (`evaluate_gains`, what
+    # `tune` reports for the held-out states).
     surrogate = pt.smooth_surrogate(system, epsilon, smoothing)
     pt.evaluate_gains(surrogate, states, t1=args.t1, dt=args.dt)
     calls["rollout with metrics"] = lambda: jax.block_until_ready(
         pt.evaluate_gains(surrogate, states, t1=args.t1, dt=args.dt).loss
     )
+    # What `simulate` and `sweep` run: `ClosedLoop.rollout` with its metrics, vmapped.
+    options = _Options(0.0, args.t1, args.dt, diffrax.Euler(), 1e-2, None, 1e8)
+    sweep_rollout = jax.jit(jax.vmap(lambda x: _rollout_metrics(surrogate, x, options)))
+    jax.block_until_ready(sweep_rollout(states))
+    calls["sweep rollout"] = lambda: jax.block_until_ready(sweep_rollout(states))
     with contextlib.ExitStack() as stack:
         if args.workers:
             workers = stack.enter_context(CpuWorkers(args.workers))

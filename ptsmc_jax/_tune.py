@@ -429,15 +429,16 @@ def _trajectory(
     def integrands(t, state, observation, previous):
         e, u, s = observation.tracking_error, observation.control, observation.sliding
         gain = system.plant.input_gain(state.plant)
-        return jnp.stack(
-            [
-                t * jnp.abs(e),
-                u * u,
-                jnp.where(t > 0, jnp.abs(u - previous), jnp.zeros_like(u)) / dt,
-                loss.late_settling_rate(t, e),
-                system.controller.hidden_chattering_rate(s, gain, dt),
-                (u - previous) / dt,
-            ]
+        # Six scalar leaves, not one stacked array: batched, a stack is a (batch, 6) array
+        # that XLA:CPU fills element by element, recomputing the control for each column
+        # (27 % of a forward step, `benchmarks/profile_rollout.py`-style trace).
+        return (
+            t * jnp.abs(e),
+            u * u,
+            jnp.where(t > 0, jnp.abs(u - previous), jnp.zeros_like(u)) / dt,
+            loss.late_settling_rate(t, e),
+            system.controller.hidden_chattering_rate(s, gain, dt),
+            (u - previous) / dt,
         )
 
     def vector_field(t, y, args):
@@ -446,7 +447,7 @@ def _trajectory(
 
     observe = (lambda t, y: system.observe(t, y[0])) if with_metrics else _zero_observation
     state0 = system.initial_state(x0)
-    y0 = (state0, jnp.zeros((6,), x0.dtype))
+    y0 = (state0, tuple(jnp.zeros((), x0.dtype) for _ in range(6)))
     rollout = integrate(
         vector_field,
         observe,
@@ -462,9 +463,12 @@ def _trajectory(
         checkpoint=block is not None,
     )
     final_state, sums = rollout.final_state
+    sums = jnp.stack(sums)
     zero = jnp.zeros((), x0.dtype)
-    first = integrands(zero, state0, system.observe(zero, state0), zero)
-    last = integrands(zero + t1, final_state, system.observe(zero + t1, final_state), sums[5])
+    first = jnp.stack(integrands(zero, state0, system.observe(zero, state0), zero))
+    last = jnp.stack(
+        integrands(zero + t1, final_state, system.observe(zero + t1, final_state), sums[5])
+    )
     trapezoid = sums[:5] + 0.5 * dt * (last[:5] - first[:5])
     # The last sample's jump |u_N - u_(N-1)| has no step after it; add it in full.
     chattering = sums[2] + dt * last[2]
