@@ -10,7 +10,7 @@ Needs the optional extra ``pip install ptsmc_jax[numba]``.
 
 import math
 
-import numba
+import numba  # pyright: ignore[reportMissingImports]  (the optional "numba" extra)
 import numpy as np
 from closed_loop_common import CONSTANTS, PaperConstants, finalise_exit_time
 from closed_loop_numpy import BatchResult, step_count
