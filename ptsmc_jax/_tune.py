@@ -431,7 +431,7 @@ def _trajectory(
         gain = system.plant.input_gain(state.plant)
         # Six scalar leaves, not one stacked array: batched, a stack is a (batch, 6) array
         # that XLA:CPU fills element by element, recomputing the control for each column
-        # (27 % of a forward step, `benchmarks/profile_rollout.py`-style trace).
+        # (27 % of a forward step in a profiler trace; docs/tuning.md).
         return (
             t * jnp.abs(e),
             u * u,
