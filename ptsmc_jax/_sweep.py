@@ -309,7 +309,6 @@ class _WorkerRunner:
 
     def __init__(self, system, options, dtype, chunk_size, workers: CpuWorkers):
         self.workers = workers
-        self.devices = [f"worker on CPU {cpu}" for cpu in workers.cpus]
         workers.store("sweep", (system, options, dtype.name, chunk_size))
         self.compile_time = max(workers.map(_in_worker, [(Stored("sweep"),)] * len(workers)))
 

@@ -662,7 +662,8 @@ def _per_state(
         return function(u, epsilon, friction_smoothing, system, initial_states, spec)
     parts = 1 if workers is None else len(workers)
     chunk = -(-count // parts) if chunk_size is None else chunk_size
-    groups = split(-(-count // chunk), min(parts, -(-count // chunk)))
+    chunks = -(-count // chunk)
+    groups = split(chunks, min(parts, chunks))
     slices = [slice(g.start * chunk, min(g.stop * chunk, count)) for g in groups]
     system_argument, spec_argument = system, spec
     if workers is not None:

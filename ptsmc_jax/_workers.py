@@ -41,7 +41,7 @@ def check_workers(workers: int) -> None:
     """Raise ``ValueError`` unless ``workers`` is 1 to the number of CPUs available."""
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise ValueError(f"workers = {workers!r} is not allowed: it must be an integer >= 1")
-    if workers > 1 and workers > len(available_cpus()):
+    if workers > len(available_cpus()):
         raise ValueError(
             f"workers = {workers!r} is not allowed: this process may use "
             f"{len(available_cpus())} CPU(s), one per worker"
@@ -62,8 +62,8 @@ class Stored(NamedTuple):
 
 
 def _serve(cpu: int, enable_x64: bool, read_fd: int, write_fd: int) -> None:
-    """The worker's loop: store values and run ``(function, args)`` messages until ``None``."""
-    os.sched_setaffinity(0, {cpu})
+    """The worker's loop: store values and run ``(function, args)`` messages until ``None``
+    (the process pinned itself to ``cpu`` before importing this module, see `_WORKER`)."""
     import jax
 
     jax.config.update("jax_enable_x64", enable_x64)
@@ -93,7 +93,7 @@ def _serve(cpu: int, enable_x64: bool, read_fd: int, write_fd: int) -> None:
 # Run with ``python -c``, not by multiprocessing's spawn, which would re-run the caller's
 # main script in every worker.
 _WORKER = (
-    "import os, sys; os.sched_setaffinity(0, {{{cpu}}}); "
+    "import os; os.sched_setaffinity(0, {{{cpu}}}); "
     "from ptsmc_jax._workers import _serve; _serve({cpu}, {x64}, {read}, {write})"
 )
 

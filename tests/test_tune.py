@@ -341,7 +341,9 @@ def test_interrupted_tuning_resumes_to_the_uninterrupted_result(result, tmp_path
         pj.tune("ptntsmc", config=other, resume=tmp_path)
 
 
-@pytest.mark.skipif(not hasattr(os, "sched_setaffinity"), reason="Linux only")
+@pytest.mark.skipif(
+    not hasattr(os, "sched_setaffinity"), reason="--cpus uses os.sched_setaffinity (Linux)"
+)
 def test_cpus_restricts_the_process_affinity():
     code = (
         "import os; from ptsmc_jax._cli_tune import restrict_cpus; restrict_cpus(1); "
@@ -351,11 +353,12 @@ def test_cpus_restricts_the_process_affinity():
     assert out.stdout.strip() == "1"
 
 
+@pytest.mark.skipif(
+    not hasattr(os, "sched_setaffinity"), reason="workers pin CPUs with os.sched_setaffinity"
+)
 def test_workers_give_the_result_of_one_process(tmp_path, capsys):
     # For a fixed chunk size each state's result depends on that state and its chunk's shape
     # alone, so worker processes give the in-process result bit for bit.
-    if not hasattr(os, "sched_setaffinity"):
-        pytest.skip("worker processes are pinned with os.sched_setaffinity (Linux)")
     config = dataclasses.replace(CONFIG, chunk_size=2, steps=2)
     here = pj.tune("ptntsmc", config=config)
     workers = min(2, len(os.sched_getaffinity(0)))
