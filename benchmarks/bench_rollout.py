@@ -37,9 +37,6 @@ import json
 import math
 import os
 import platform
-import subprocess
-import sys
-import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -47,107 +44,47 @@ from pathlib import Path
 import numpy as np
 from closed_loop_common import check_against_toolkit, initial_states
 from closed_loop_numpy import BatchResult, rollout_numpy, step_count
+from closed_loop_toolkit import worker_prepare, worker_result, worker_run
 
 # ------------------------------------------------------------------------ worker processes
 
 
-def _worker(args: argparse.Namespace) -> None:
-    """A ptsmc_jax rollout in its own process; answers ``run`` and ``save PATH`` on stdin.
-
-    Its own process so that x64 can be off (float32), and so that several can run side by side,
-    each pinned to one CPU (``--worker-cpu``) on its slice of the states (``--worker-part``).
-    """
-    if args.worker_cpu is not None:
-        os.sched_setaffinity(0, {args.worker_cpu})  # before XLA sizes its thread pool
-    from closed_loop_toolkit import CompiledRollout, enable_x64, paper_system
-
-    enable_x64(args.worker == "float64")
-    part, parts = args.worker_part
-    x0 = np.array_split(initial_states(args.n, args.seed), parts)[part]
-    rollout = CompiledRollout(paper_system(), x0, args.horizon, args.dt)
-    result = rollout()
-    reply = lambda payload: print(json.dumps(payload), flush=True)
-    reply({"compile_seconds": rollout.trace_seconds + rollout.compile_seconds})
-    for line in sys.stdin:
-        command = line.strip()
-        if command == "run":
-            start = time.perf_counter()
-            result = rollout()
-            reply({"seconds": time.perf_counter() - start})
-        elif command.startswith("save "):
-            np.savez(command[5:], **result._asdict())
-            reply({"saved": True})
-        else:
-            return
-
-
 class WorkerGroup:
-    """Worker processes (`_worker`) that run together: one (on all CPUs or pinned to one), or one
-    per CPU on a slice each.
+    """ptsmc_jax rollouts in worker processes that run together (`ptsmc_jax._workers.
+    CpuWorkers`, the mechanism ``sweep`` and ``tune`` use): one on all CPUs or pinned to the
+    first, or one pinned per CPU on a slice of the states each; each its own process so that
+    x64 can be off (float32).
 
     ``run`` starts all of them at once and returns the wall seconds until the last is done;
     ``result`` gathers their results in state order.
     """
 
-    def __init__(self, args, dtype: str, per_cpu: bool = False, pin: int | None = None):
-        # One worker on all CPUs, or pinned to the CPU ``pin``, or one pinned worker per CPU.
-        cpus = sorted(os.sched_getaffinity(0)) if per_cpu else [pin]
-        env = {k: v for k, v in os.environ.items() if k != "JAX_ENABLE_X64"}
-        self.processes = []
-        for part, cpu in enumerate(cpus):
-            command = [sys.executable, str(Path(__file__).resolve()), "--worker", dtype]
-            command += ["--n", str(args.n), "--horizon", str(args.horizon)]
-            command += ["--dt", str(args.dt), "--seed", str(args.seed)]
-            command += ["--worker-part", str(part), str(len(cpus))]
-            if cpu is not None:
-                command += ["--worker-cpu", str(cpu)]
-            self.processes.append(
-                subprocess.Popen(
-                    command, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, env=env
-                )
-            )
-        replies = [self._read(process) for process in self.processes]
-        # The workers compile side by side: the wall time of the slowest.
-        self.compile_seconds = max(reply["compile_seconds"] for reply in replies)
+    def __init__(self, args, dtype: str, per_cpu: bool = False, pinned: bool = False):
+        from ptsmc_jax._workers import CpuWorkers
 
-    @staticmethod
-    def _read(process) -> dict:
-        line = process.stdout.readline()
-        if not line:
-            raise RuntimeError("a ptsmc_jax worker process exited; see its error above")
-        return json.loads(line)
-
-    def _send_all(self, text: str) -> list[dict]:
-        for process in self.processes:
-            process.stdin.write(text + "\n")
-            process.stdin.flush()
-        return [self._read(process) for process in self.processes]
+        count = len(os.sched_getaffinity(0)) if per_cpu else 1
+        self.workers = CpuWorkers(count, pinned=per_cpu or pinned, enable_x64=dtype == "float64")
+        shares = [(args.n, args.seed, part, count, args.horizon, args.dt) for part in range(count)]
+        try:
+            # The workers compile side by side: the wall time of the slowest.
+            self.compile_seconds = max(self.workers.map(worker_prepare, shares))
+        except BaseException:
+            self.workers.close()
+            raise
 
     def run(self) -> float:
         start = time.perf_counter()
-        self._send_all("run")
+        self.workers.map(worker_run, [()] * len(self.workers))
         return time.perf_counter() - start
 
     def result(self) -> BatchResult:
-        with tempfile.TemporaryDirectory() as folder:
-            paths = [os.path.join(folder, f"part{i}.npz") for i in range(len(self.processes))]
-            for process, path in zip(self.processes, paths, strict=True):
-                process.stdin.write(f"save {path}\n")
-                process.stdin.flush()
-            for process in self.processes:
-                self._read(process)
-            parts = []
-            for path in paths:
-                with np.load(path) as data:
-                    parts.append({name: data[name] for name in BatchResult._fields})
+        parts = self.workers.map(worker_result, [()] * len(self.workers))
         return BatchResult(
-            **{name: np.concatenate([p[name] for p in parts]) for name in BatchResult._fields}
+            *(np.concatenate([part[k] for part in parts]) for k in range(len(BatchResult._fields)))
         )
 
     def close(self) -> None:
-        for process in self.processes:
-            process.stdin.close()
-            process.wait(timeout=60)
+        self.workers.close()
 
 
 # ------------------------------------------------------------------------------ the benchmark
@@ -257,7 +194,7 @@ def ratio_by_size(args) -> tuple[str, list[dict]]:
         sub = argparse.Namespace(n=n, horizon=steps_of[n] * args.dt, dt=args.dt, seed=args.seed)
         for cpu in placements:
             for dtype in ("float64", "float32"):
-                groups[(n, cpu, dtype)] = WorkerGroup(sub, dtype, pin=cpu)
+                groups[(n, cpu, dtype)] = WorkerGroup(sub, dtype, pinned=cpu is not None)
     best = dict.fromkeys(groups, math.inf)
     keys = list(groups)
     for round_ in range(args.repeats):
@@ -329,13 +266,7 @@ def main(argv: list[str] | None = None) -> int:
         default=1.5e6,
         help="states x steps of each run of the --ratio-sizes table (default 1.5e6)",
     )
-    parser.add_argument("--worker", choices=("float32", "float64"), help=argparse.SUPPRESS)
-    parser.add_argument("--worker-part", type=int, nargs=2, default=(0, 1), help=argparse.SUPPRESS)
-    parser.add_argument("--worker-cpu", type=int, default=None, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
-    if args.worker:
-        _worker(args)
-        return 0
     if args.n < 1 or args.per_state_n < 0 or args.repeats < 1 or not args.dt > 0:
         parser.error("--n and --repeats must be >= 1, --per-state-n >= 0, --dt > 0")
     skip = {name.strip() for name in args.skip.split(",") if name.strip()}

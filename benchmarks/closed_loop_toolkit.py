@@ -99,3 +99,30 @@ class CompiledRollout:
     def hlo_text(self) -> str:
         """The optimised HLO of the compiled rollout."""
         return self.compiled.as_text()
+
+
+# Worker-process side of bench_rollout's worker rows (`ptsmc_jax._workers.CpuWorkers` runs
+# these module-level functions; the rollout a worker compiled stays here between calls).
+_WORKER_ROLLOUT: dict[str, tuple[CompiledRollout, BatchResult]] = {}
+
+
+def worker_prepare(n: int, seed: int, part: int, parts: int, t1: float, dt: float) -> float:
+    """Compile the rollout of share ``part`` of ``parts`` of ``initial_states(n, seed)`` in
+    this worker and run it once; return the trace and compile seconds."""
+    from closed_loop_common import initial_states
+
+    x0 = np.array_split(initial_states(n, seed), parts)[part]
+    rollout = CompiledRollout(paper_system(), x0, t1, dt)
+    _WORKER_ROLLOUT["rollout"] = (rollout, rollout())
+    return rollout.trace_seconds + rollout.compile_seconds
+
+
+def worker_run() -> None:
+    """Run this worker's compiled rollout once (the parent times it)."""
+    rollout, _ = _WORKER_ROLLOUT["rollout"]
+    _WORKER_ROLLOUT["rollout"] = (rollout, rollout())
+
+
+def worker_result() -> BatchResult:
+    """The result of this worker's last run."""
+    return _WORKER_ROLLOUT["rollout"][1]

@@ -11,7 +11,9 @@ independent, so the shares add up to the batch result.
 
 A worker is a fresh ``python -c`` process that pins itself to its CPU before anything
 imports JAX, so its XLA client sees one CPU from the start; it runs module-level functions
-sent to it through a pipe and returns their results as NumPy arrays.
+sent to it through a pipe and returns their results as NumPy arrays. It starts with the
+parent's ``sys.path``, so it imports what the parent imports: the toolkit from a source
+checkout, or a benchmark's helper module beside its script.
 """
 
 import itertools
@@ -61,9 +63,9 @@ class Stored(NamedTuple):
     key: str
 
 
-def _serve(cpu: int, enable_x64: bool, read_fd: int, write_fd: int) -> None:
+def _serve(enable_x64: bool, read_fd: int, write_fd: int) -> None:
     """The worker's loop: store values and run ``(function, args)`` messages until ``None``
-    (the process pinned itself to ``cpu`` before importing this module, see `_WORKER`)."""
+    (the process pinned itself, if asked, before importing this module, see `_WORKER`)."""
     import jax
 
     jax.config.update("jax_enable_x64", enable_x64)
@@ -91,15 +93,20 @@ def _serve(cpu: int, enable_x64: bool, read_fd: int, write_fd: int) -> None:
 
 
 # Run with ``python -c``, not by multiprocessing's spawn, which would re-run the caller's
-# main script in every worker.
+# main script in every worker. ``{pin}`` is empty or ``os.sched_setaffinity(0, {cpu});``.
 _WORKER = (
-    "import os; os.sched_setaffinity(0, {{{cpu}}}); "
-    "from ptsmc_jax._workers import _serve; _serve({cpu}, {x64}, {read}, {write})"
+    "import os, sys; sys.path[:] = {path!r}; {pin}"
+    "from ptsmc_jax._workers import _serve; _serve({x64}, {read}, {write})"
 )
 
 
 class CpuWorkers:
     """``count`` worker processes, the i-th pinned to the i-th CPU this process may use.
+
+    ``pinned=False`` leaves each worker on all the CPUs of this process (for a comparison
+    with XLA's own threads: a benchmark's row, not what `tune` and `sweep` run; ``cpus`` is
+    then ``None`` for each). ``enable_x64`` is the workers' ``jax_enable_x64`` (default:
+    this process's).
 
     ``map(function, shares)`` sends ``function(*shares[i])`` to worker ``i`` (all at once, so
     they run in parallel) and returns the results in order; ``function`` must be a
@@ -110,14 +117,19 @@ class CpuWorkers:
     `close`.
     """
 
-    def __init__(self, count: int):
-        check_workers(count)
+    def __init__(self, count: int, *, pinned: bool = True, enable_x64: bool | None = None):
         import jax
 
-        self.cpus = tuple(available_cpus()[:count])
+        if pinned:
+            check_workers(count)
+            self.cpus: tuple[int | None, ...] = tuple(available_cpus()[:count])
+        else:
+            if isinstance(count, bool) or not isinstance(count, int) or count < 1:
+                raise ValueError(f"count = {count!r} is not allowed: it must be an integer >= 1")
+            self.cpus = (None,) * count
         #: What `store` has sent, by key (to decide whether to send again).
         self.stored: dict[str, Any] = {}
-        x64 = bool(jax.config.read("jax_enable_x64"))
+        x64 = bool(jax.config.read("jax_enable_x64") if enable_x64 is None else enable_x64)
         self._processes: list[subprocess.Popen] = []
         self._requests: list[Connection] = []
         self._replies: list[Connection] = []
@@ -125,7 +137,10 @@ class CpuWorkers:
             for cpu in self.cpus:
                 request_read, request_write = os.pipe()
                 reply_read, reply_write = os.pipe()
-                code = _WORKER.format(cpu=cpu, x64=x64, read=request_read, write=reply_write)
+                pin = "" if cpu is None else f"os.sched_setaffinity(0, {{{cpu}}}); "
+                code = _WORKER.format(
+                    path=sys.path, pin=pin, x64=x64, read=request_read, write=reply_write
+                )
                 process = subprocess.Popen(
                     [sys.executable, "-c", code], pass_fds=(request_read, reply_write)
                 )
@@ -168,7 +183,8 @@ class CpuWorkers:
             except EOFError:
                 status, payload = "error", "the worker process exited"
             if status == "error":
-                failures.append(f"worker on CPU {cpu}:\n{payload}")
+                where = "worker" if cpu is None else f"worker on CPU {cpu}"
+                failures.append(f"{where}:\n{payload}")
             results.append(payload)
         if failures:
             raise RuntimeError("a worker failed:\n" + "\n".join(failures))

@@ -38,6 +38,35 @@ def test_workers_run_their_share_on_their_own_cpu_and_report_failures():
     assert len(workers) == 0  # closed
 
 
+def _float_dtype() -> str:
+    import jax.numpy as jnp
+
+    return str(jnp.asarray(1.0).dtype)
+
+
+def test_unpinned_float32_workers_import_what_the_parent_imports(tmp_path, monkeypatch):
+    # A module the parent can import only through its sys.path (as a benchmark's helper
+    # beside its script): the workers start with the parent's sys.path.
+    (tmp_path / "beside_the_script.py").write_text("def twice(x):\n    return 2 * x\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    import beside_the_script  # pyright: ignore[reportMissingImports]
+
+    with CpuWorkers(2, pinned=False, enable_x64=False) as workers:
+        assert workers.cpus == (None, None)
+        assert workers.map(beside_the_script.twice, [(3,), (4,)]) == [6, 8]
+        # Not pinned: each worker may use every CPU of this process.
+        allowed = sorted(os.sched_getaffinity(0))
+        affinities = workers.map(os.sched_getaffinity, [(0,), (0,)])
+        assert [sorted(a) for a in affinities] == [allowed, allowed]
+        assert workers.map(_float_dtype, [()]) == ["float32"]
+        with pytest.raises(RuntimeError, match=r"(?s)^a worker failed:\nworker:\n"):
+            workers.map(math.sqrt, [(-1.0,)])
+    with CpuWorkers(1, enable_x64=True) as workers:
+        assert workers.map(_float_dtype, [()]) == ["float64"]
+    with pytest.raises(ValueError, match=r"count = 0 is not allowed"):
+        CpuWorkers(0, pinned=False)
+
+
 def test_bad_worker_counts_are_refused():
     for bad in (0, -1, 1.5, "2", True):
         with pytest.raises(ValueError, match="workers"):
