@@ -27,7 +27,8 @@ same discretised loss (float64, h = 1e-4, 1e-5, 1e-6), for the hard ``sign`` and
 ``tanh(s / epsilon)`` with several epsilon: relative error ``|g - g_fd| / |g_fd|``.
 
 Run from the repository root: ``python benchmarks/bench_tune.py cost`` (about 5 minutes on
-two cores; ``ratios`` runs its interleaved timings alone) or
+two cores; ``ratios`` runs its interleaved timings alone, with ``--run-per-step`` the
+reverse-per-step mode among them, for short horizons) or
 ``python benchmarks/bench_tune.py agreement``; ``--out`` writes the JSON.
 """
 
@@ -184,11 +185,17 @@ def _interleaved(args) -> dict:
     system, u0, states, spec, epsilon, smoothing, _ = _setup(args)
     calls = {}
     gradient = eqx.filter_jit(_loss_and_gradient)
-    for mode, function, mode_spec in (
+    modes = [
         ("forward", _loss_value, spec),
         ("reverse", gradient, spec),
         ("forward-mode", gradient, spec._replace(gradient="forward")),
-    ):
+    ]
+    if args.run_per_step:
+        # Every carry stored, no block recomputed: the fewest forward evaluations an exact
+        # reverse mode can make (the forward once, then every step's VJP with its forward;
+        # memory grows with the horizon: for short horizons only).
+        modes.append(("reverse-per-step", gradient, spec._replace(block=1)))
+    for mode, function, mode_spec in modes:
         operands = (u0, epsilon, smoothing, system, states, mode_spec)
         compiled = function.lower(*operands).compile()
         jax.block_until_ready(compiled(*operands))
@@ -349,7 +356,11 @@ def main() -> None:
         "--workers", type=int, default=0, help="also time N worker processes (one CPU each)"
     )
     parser.add_argument("--float32", action="store_true")
-    parser.add_argument("--run-per-step", action="store_true", help="also run that mode")
+    parser.add_argument(
+        "--run-per-step",
+        action="store_true",
+        help="also run the reverse-per-step mode (cost: its own process; ratios: interleaved)",
+    )
     parser.add_argument("--out", default=None, help="write the JSON here")
     args = parser.parse_args()
     if args.what == "agreement":
