@@ -85,18 +85,31 @@ def test_enn_output_is_v_minus_w_times_basis(getkey):
     assert float(enn(delta)) == pytest.approx(float(expected), rel=1e-13)
 
 
-def test_consistent_ofc_sign_decreases_the_lyapunov_term(getkey):
-    # s' = -r(s) + (f - fhat) + psi, so s > 0 says fhat is too small. The Lyapunov step
-    # (33)->(38) needs the W law to move fhat = (V - W)^T g the way s points: from W' alone,
-    # dfhat/dt = -W'^T g = lambda2 s ||g||^2 with the consistent sign, and the opposite
-    # with the printed (35).
+def test_consistent_ofc_sign_cancels_the_lyapunov_cross_term(getkey):
+    # The Lyapunov step (33)->(38): with f = (V* - W*)^T g + eps, s' contains
+    # f - fhat = (V~ - W~)^T g + eps (V~ = V* - V, W~ = W* - W), and
+    # L = s^2/2 + ... + W~^T W~ / (2 lambda2). The part of L' in W~ is
+    #     s (-W~^T g) + W~^T W~' / lambda2 = -s W~^T g - W~^T W' / lambda2,
+    # which the consistent law W' = -lambda2 g s cancels exactly; the printed (35),
+    # W' = +lambda2 g s, doubles it instead: -2 s W~^T g.
     enn = _random_enn(getkey)
     delta = jr.normal(getkey(), (INPUTS,))
-    for printed, sign in ((False, 1.0), (True, -1.0)):
-        law = pj.enn_adaptation(lambda1=0.0, lambda3=0.0, lambda4=0.0, printed_ofc_sign=printed)
-        W_dot = law(enn, 0.5, delta).orbitofrontal_weights
-        fhat_rate = -jnp.dot(W_dot, enn.hypothalamus(delta))
-        assert float(jnp.sign(fhat_rate)) == sign
+    g = enn.hypothalamus(delta)
+    lambda2 = 5000.0
+    for s in (0.5, -0.7):
+        ideal = jr.normal(getkey(), enn.orbitofrontal_weights.shape)  # W*
+        error = ideal - enn.orbitofrontal_weights  # W~
+        cross = -s * jnp.dot(error, g)
+        for printed in (False, True):
+            law = pj.enn_adaptation(
+                lambda1=0.0, lambda2=lambda2, lambda3=0.0, lambda4=0.0, printed_ofc_sign=printed
+            )
+            W_dot = law(enn, s, delta).orbitofrontal_weights
+            term = cross - jnp.dot(error, W_dot) / lambda2
+            if printed:
+                assert float(term) == pytest.approx(2 * float(cross), rel=1e-12)
+            else:
+                assert abs(float(term)) <= 1e-12 * abs(float(cross))
 
 
 @pytest.mark.parametrize("s", [1.3, -0.6])

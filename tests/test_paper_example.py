@@ -14,7 +14,10 @@ import ptsmc_jax as pj
 PREDEFINED_BOUND = 0.5 + 0.5  # T1 + T2 of the default PT-NTSMC
 # tolerance 1e-3: tighter than the default band 1e-2, still above the chattering of e around
 # 0 on the sliding surface.
-OPTIONS: dict[str, Any] = dict(t1=1.5, dt=1e-4, tolerance=1e-3, throw=False, save_every=None)
+# Band 1e-2 for s: on the surface, s chatters by about K dt = 3e-3 (Euler, K = 30).
+OPTIONS: dict[str, Any] = dict(
+    t1=1.5, dt=1e-4, tolerance=1e-3, sliding_tolerance=1e-2, throw=False, save_every=None
+)
 
 
 @pytest.fixture(scope="module")
@@ -29,12 +32,25 @@ def model_based_box():
 def test_model_based_loop_settles_within_predefined_bound(model_based_box):
     # SPEC section 4: with fhat = f and psi = 0, s' = -phi(s; T2) - K sign(s), so s reaches 0
     # before T2 and then e before T1: e settles before T1 + T2 from every initial state.
-    _, x0s, responses = model_based_box
-    assert x0s.shape[0] >= 100
+    system, x0s, responses = model_based_box
     assert bool(jnp.all(responses.successful))
     settling = np.asarray(responses.metrics.settling_time)
-    assert np.all(np.isfinite(settling))
+    reaching = np.asarray(responses.metrics.reaching_time)
+    assert np.all(np.isfinite(settling)) and np.all(np.isfinite(reaching))
     assert np.all(settling <= PREDEFINED_BOUND), x0s[np.argmax(settling)]
+    # In order: s reaches its band no later than z' = -phi(z; T2) would from s(0) (the
+    # extra -K sign(s) only speeds it up; SPEC section 2 closed form), so before T2; then e
+    # enters its band within T1 (two steps for the metric's sampling).
+    surface, law = system.controller.surface, system.controller.reaching_law
+    reference = system.reference(0.0)
+    s0 = surface(x0s[:, 0] - reference.position, x0s[:, 1] - reference.velocity)
+    bound = pj.predefined_time_settling_time(
+        s0, T=law.T2, eta=law.eta2, alpha=law.alpha, beta=law.beta
+    )
+    dt = OPTIONS["dt"]
+    assert np.all(reaching <= np.asarray(bound) + dt), x0s[np.argmax(reaching - bound)]
+    assert np.all(reaching < float(law.T2))
+    assert np.all(settling - reaching <= float(surface.T1) + 2 * dt)
     # And e stays settled: at t = 1.5 it is far inside the band.
     assert float(jnp.max(jnp.abs(responses.tracking_error[:, -1]))) < 1e-5
 

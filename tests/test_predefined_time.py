@@ -42,7 +42,8 @@ def _phi_numpy(z, T, eta, alpha, beta):
 
 
 def _settling_times(solver):
-    """One compiled call: measured settling times for every z0 and parameter set."""
+    """One compiled call: measured settling times, results and the states at ``HORIZON``
+    for every z0 and parameter set."""
 
     def one(z0, T, eta, alpha, beta):
         law = dict(T=T, eta=eta, alpha=alpha, beta=beta)
@@ -57,7 +58,7 @@ def _settling_times(solver):
             tolerance=TOLERANCE,
             save_every=None,
         )
-        return rollout.metrics.settling_time, rollout.result
+        return rollout.metrics.settling_time, rollout.result, rollout.final_state
 
     over_z0 = jax.vmap(one, in_axes=(0, None, None, None, None))
     over_sets = jax.vmap(over_z0, in_axes=(None, 0, 0, 0, 0))
@@ -75,24 +76,32 @@ def _closed_form(z0, T, eta, alpha, beta):
     )
 
 
-@pytest.mark.parametrize("T, eta, alpha, beta", PARAMETER_SETS)
-def test_band_is_resolved(T, eta, alpha, beta):
-    c = np.pi / (eta * T * np.sqrt(alpha * beta)) * alpha * 0.5 ** (1 - eta / 2)
-    chattering_amplitude = (DT * c / 2) ** (1 / eta)
-    assert chattering_amplitude < TOLERANCE / 40
-    assert TOLERANCE**eta / c > 4 * DT  # the flow is resolved at the band
-    assert TOLERANCE <= 1e-3 * np.min(np.abs(Z0))
-
-
 @pytest.fixture(scope="module")
 def heun_settling_times():
     return _settling_times(diffrax.Heun())
 
 
+def test_band_is_resolved(heun_settling_times):
+    # The premises of the settling-time tests, checked on the package's law and rollout:
+    # near 0 the law is c |z|^(1-eta) (the scale of the TOLERANCE comment), the flow is
+    # resolved at the band (local time scale |z|^eta / c above a few steps), and after
+    # settling the discrete flow stays far inside the band (where it chatters around 0).
+    _, result, final = heun_settling_times
+    assert bool(jnp.all(result == pj.RolloutResult.successful))
+    assert TOLERANCE <= 1e-3 * np.min(np.abs(Z0))
+    for i, (T, eta, alpha, beta) in enumerate(PARAMETER_SETS):
+        c = np.pi / (eta * T * np.sqrt(alpha * beta)) * alpha * 0.5 ** (1 - eta / 2)
+        z = 1e-30
+        law = float(pj.predefined_time_law(z, T=T, eta=eta, alpha=alpha, beta=beta))
+        assert law / z ** (1 - eta) == pytest.approx(c, rel=1e-12)
+        assert TOLERANCE**eta / c > 4 * DT, PARAMETER_SETS[i]
+        assert float(jnp.max(jnp.abs(final[i]))) < TOLERANCE / 40, PARAMETER_SETS[i]
+
+
 def test_rollout_settles_at_closed_form_time_within_two_steps(heun_settling_times):
     # Heun (second order). The default Euler is first order and lags behind by a known,
     # step-independent number of steps: see the next test.
-    measured, result = heun_settling_times
+    measured, result, _ = heun_settling_times
     assert bool(jnp.all(result == pj.RolloutResult.successful))
     for i, (T, eta, alpha, beta) in enumerate(PARAMETER_SETS):
         expected = _closed_form(jnp.asarray(Z0), T, eta, alpha, beta)
@@ -110,7 +119,7 @@ def test_euler_settles_early_by_its_first_order_error():
     # independent of dt. It is the expected first-order error, not a defect; the two-step
     # test therefore uses Heun, and this test pins the Euler lead to its prediction.
     T, eta, alpha, beta = PARAMETER_SETS[0]
-    measured, result = _settling_times(diffrax.Euler())
+    measured, result, _ = _settling_times(diffrax.Euler())
     assert bool(jnp.all(result == pj.RolloutResult.successful))
     measured = np.asarray(measured[0])
     lead_in_steps = 0.5 * np.log(
@@ -168,3 +177,8 @@ def test_law_broadcasts_over_parameters():
         assert tree_allclose(out[i], single, rtol=1e-15, atol=0)
     times = pj.predefined_time_settling_time(z, T=T, eta=0.3, alpha=1.5, beta=0.5)
     assert times.shape == (3, 5)
+    for i in range(3):
+        # t* = (2T/pi) arctan(sqrt(beta/alpha) (z^2/2)^(eta/2)), row by row in NumPy.
+        T_i, z_np = float(T[i, 0]), np.asarray(z)
+        expected = 2 * T_i / np.pi * np.arctan(np.sqrt(0.5 / 1.5) * (z_np**2 / 2) ** 0.15)
+        assert tree_allclose(times[i], jnp.asarray(expected), rtol=1e-14, atol=0)

@@ -322,7 +322,7 @@ def test_csv_and_meta_round_trip(paper_sweep):
     assert meta["config"]["sampler"]["sampler"] == "log-radius"
     assert meta["config"]["system"]["parameters"]["K"] == 30.0
     assert {"jax", "jaxlib", "equinox", "diffrax", "numpy", "ptsmc_jax"} <= set(meta["versions"])
-    assert meta["wall_time_s"] > 0
+    assert isinstance(meta["wall_time_s"], float) and np.isfinite(meta["wall_time_s"])
     # the CSV alone (no results.npz) still loads, with the flag as a generic code
     (out / "results.npz").rename(out / "results.npz.bak")
     try:

@@ -249,9 +249,13 @@ def test_smooth_surrogate_replaces_only_the_discontinuities():
 
 def test_checkpoint_block_is_the_divisor_nearest_the_square_root():
     assert checkpoint_block(10_000) == 100
-    assert checkpoint_block(20_000) in (125, 160)
+    # sqrt(20000) = 141.42: the divisors 125 and 160 are 16.42 and 18.58 away.
+    assert checkpoint_block(20_000) == 125
     assert checkpoint_block(7) == 1
-    assert 300 % checkpoint_block(300) == 0
+    # sqrt(300) = 17.32: 15 is 2.32 away, 20 is 2.68 away.
+    assert checkpoint_block(300) == 15
+    # sqrt(6) = 2.449 is as far from 2 as from 3: the smaller divisor wins.
+    assert checkpoint_block(6) == 2
 
 
 def test_lower_bounds_default_to_the_disturbance_bound_and_are_checked():
