@@ -104,6 +104,13 @@ def enn_adaptation(
     large because ``f`` of the arm is of order 100 (``m g0 l / I = 100``) and must be learnt
     within a fraction of ``T2``; centres and widths adapt slowly so the basis stays spread.
     """
+    for name, rate in (
+        ("lambda1", lambda1),
+        ("lambda2", lambda2),
+        ("lambda3", lambda3),
+        ("lambda4", lambda4),
+    ):
+        check_nonnegative(name, rate)
     fields = EmotionalNN.__dataclass_fields__
     assert all(
         name in fields

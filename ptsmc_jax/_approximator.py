@@ -16,7 +16,7 @@ from jaxtyping import Array, Float, PRNGKeyArray
 
 from ._custom_types import BoxCorner, Scalar
 from ._plant import AbstractPlant
-from ._validation import check_positive
+from ._validation import check_finite, check_integer, check_positive
 
 
 class AbstractApproximator(eqx.Module):
@@ -28,14 +28,15 @@ class AbstractApproximator(eqx.Module):
 
 
 def _grid(lower: BoxCorner, upper: BoxCorner, nodes_per_dim: int) -> tuple[np.ndarray, float]:
+    check_finite("lower", lower)
+    check_finite("upper", upper)
+    check_integer("nodes_per_dim", nodes_per_dim, lower=1)
     lower_arr, upper_arr = np.atleast_1d(lower).astype(float), np.atleast_1d(upper).astype(float)
     if lower_arr.shape != upper_arr.shape or np.any(upper_arr <= lower_arr):
         raise ValueError(
             f"lower = {lower_arr} and upper = {upper_arr} are not allowed: they must have the "
             "same length and upper > lower elementwise"
         )
-    if nodes_per_dim < 1:
-        raise ValueError(f"nodes_per_dim = {nodes_per_dim} is not allowed: it must be >= 1")
     axes = [np.linspace(lo, hi, nodes_per_dim) for lo, hi in zip(lower_arr, upper_arr, strict=True)]
     centres = np.array(list(itertools.product(*axes)))
     spacing = float(np.min((upper_arr - lower_arr) / max(nodes_per_dim - 1, 1)))
@@ -89,9 +90,13 @@ class EmotionalNN(AbstractApproximator):
     ) -> "EmotionalNN":
         """An ENN with centres on a regular grid over the box ``[lower, upper]``.
 
-        ``width`` defaults to the grid spacing, so neighbouring nodes overlap at
-        ``exp(-1)``. Both weight vectors start at ``initial_weight``.
+        ``lower`` and ``upper`` are finite corners with ``upper > lower`` elementwise and
+        ``nodes_per_dim`` an int ``>= 1``. ``width`` defaults to the grid spacing, so
+        neighbouring nodes overlap at ``exp(-1)``. The amygdala weights start at
+        ``initial_weight`` (finite; a scalar or one value per node), the orbitofrontal weights
+        at zero.
         """
+        check_finite("initial_weight", initial_weight)
         centres, spacing = _grid(lower, upper, nodes_per_dim)
         width = spacing if width is None else width
         check_positive("width", width)

@@ -9,13 +9,22 @@ from jaxtyping import Array, ArrayLike
 
 from ._functions import AbstractSwitching, HardSign, signed_power
 from ._reaching import (
+    SWITCHING_HINT,
     AbstractReachingLaw,
     ConstantRateReachingLaw,
     FixedTimeReachingLaw,
     PredefinedTimeReachingLaw,
 )
 from ._surface import AbstractSurface, FixedTimeSurface, LinearSurface, PredefinedTimeSurface
-from ._validation import as_float_array, check_interval, check_positive
+from ._validation import as_float_array, check_instance, check_interval, check_positive
+
+
+def _switching(switching: AbstractSwitching | None) -> AbstractSwitching:
+    """The factories' ``switching``: ``HardSign()`` for ``None``, else checked."""
+    if switching is None:
+        return HardSign()
+    check_instance("switching", switching, AbstractSwitching, hint=SWITCHING_HINT)
+    return switching
 
 
 class ControlOutput(NamedTuple):
@@ -78,6 +87,15 @@ class SlidingModeController(AbstractController):
     saturation_bound: Array = eqx.field(converter=as_float_array, default=50.0)
 
     def __check_init__(self):
+        check_instance(
+            "surface", self.surface, AbstractSurface, hint="e.g. PredefinedTimeSurface()"
+        )
+        check_instance(
+            "reaching_law",
+            self.reaching_law,
+            AbstractReachingLaw,
+            hint="e.g. PredefinedTimeReachingLaw()",
+        )
         check_positive("h", self.saturation_bound)
 
     def __call__(
@@ -117,7 +135,7 @@ def ptntsmc(
     (the print's slip in (7) then does not matter); ``K = 30`` above the friction bound
     ``1/I = 22.2`` of the arm; ``h = 50`` (see docs/defaults.md for the measurements).
     """
-    switching = HardSign() if switching is None else switching
+    switching = _switching(switching)
     return SlidingModeController(
         surface=PredefinedTimeSurface(T1=T1, eta1=eta1, alpha=alpha, beta=beta),
         reaching_law=PredefinedTimeReachingLaw(
@@ -146,7 +164,7 @@ def fixed_time_smc(
     Departure from the print: (51) prints ``u = -g(x)[f - x1d + ...]``; the consistent form is
     ``u = (1/g)[xd'' - fhat - ...]``, as for (24).
     """
-    switching = HardSign() if switching is None else switching
+    switching = _switching(switching)
     return SlidingModeController(
         surface=FixedTimeSurface(xi1=xi1, xi2=xi2, z1=z1, z2=z2),
         reaching_law=FixedTimeReachingLaw(
@@ -164,7 +182,7 @@ def linear_smc(
     switching: AbstractSwitching | None = None,
 ) -> SlidingModeController:
     """A conventional SMC: linear surface ``s = e' + c e``, reaching law ``k s + K sign(s)``."""
-    switching = HardSign() if switching is None else switching
+    switching = _switching(switching)
     return SlidingModeController(
         surface=LinearSurface(slope=slope),
         reaching_law=ConstantRateReachingLaw(rate=rate, K=K, switching=switching),
@@ -198,6 +216,12 @@ class TerminalSlidingModeController(AbstractController):
     reaching_law: AbstractReachingLaw = eqx.field(default_factory=ConstantRateReachingLaw)
 
     def __check_init__(self):
+        check_instance(
+            "reaching_law",
+            self.reaching_law,
+            AbstractReachingLaw,
+            hint="e.g. ConstantRateReachingLaw()",
+        )
         check_positive("beta", self.beta)
         check_positive("p", self.p)
         check_positive("q", self.q)
@@ -242,7 +266,7 @@ def finite_time_smc(
     PT-NTSMC; ``K = 30`` and ``rate = 10`` as in `linear_smc` (``K`` above the friction bound
     ``1/I = 22.2`` of the arm).
     """
-    switching = HardSign() if switching is None else switching
+    switching = _switching(switching)
     return TerminalSlidingModeController(
         beta=beta,
         p=p,

@@ -21,7 +21,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, PyTree
 
-from ._validation import check_interval, check_positive
+from ._validation import check_integer, check_positive, check_real
 
 
 class RolloutResult(eqx.Enumeration):
@@ -156,16 +156,30 @@ class Rollout(eqx.Module):
     num_steps: int = eqx.field(static=True)
 
 
-def step_count(t0: float, t1: float, dt: float) -> int:
-    """The number of steps ``N = (t1 - t0) / dt``; raise unless it is a positive integer."""
-    check_positive("dt", dt)
+def step_count(
+    t0: float, t1: float, dt: float, *, names: tuple[str, str, str] = ("t0", "t1", "dt")
+) -> int:
+    """The number of steps ``N = (t1 - t0) / dt``; raise unless it is a positive integer.
+
+    ``names`` are the caller's names of ``(t0, t1, dt)`` for the error messages (e.g.
+    ``evaluation_t1``).
+    """
+    t0_name, t1_name, dt_name = names
+    for name, value in zip(names, (t0, t1, dt), strict=True):
+        check_real(name, value)
+        if not math.isfinite(float(value)):
+            raise ValueError(f"{name} = {value!r} is not allowed: {name} must be finite")
+    check_positive(dt_name, dt)
     if not t1 > t0:
-        raise ValueError(f"t1 = {t1!r} is not allowed: t1 must be greater than t0 = {t0!r}")
+        raise ValueError(
+            f"{t1_name} = {t1!r} is not allowed: {t1_name} must be greater than {t0_name} = {t0!r}"
+        )
     ratio = (t1 - t0) / dt
     steps = round(ratio)
     if steps < 1 or not math.isclose(ratio, steps, rel_tol=1e-9, abs_tol=1e-9):
         raise ValueError(
-            f"dt = {dt!r} is not allowed: (t1 - t0) / dt = {ratio!r} must be a positive integer"
+            f"{dt_name} = {dt!r} is not allowed: ({t1_name} - {t0_name}) / {dt_name} = "
+            f"{ratio!r} must be a positive integer"
         )
     return steps
 
@@ -209,7 +223,7 @@ def integrate(
     check_positive("sliding_tolerance", sliding_tolerance)
     check_positive("state_bound", state_bound)
     if save_every is not None:
-        check_interval("save_every", save_every, lower=1, lower_open=False)
+        check_integer("save_every", save_every, lower=1)
         if num_steps % save_every != 0:
             raise ValueError(
                 f"save_every = {save_every!r} is not allowed: it must divide the number of "

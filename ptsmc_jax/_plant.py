@@ -9,7 +9,7 @@ from jaxtyping import Array, ArrayLike
 
 from ._custom_types import Scalar, State
 from ._friction import AbstractFriction, StribeckFriction
-from ._validation import as_float_array, check_positive
+from ._validation import as_float_array, check_nonnegative, check_positive
 
 
 class AbstractPlant(eqx.Module):
@@ -58,6 +58,7 @@ class SingleJointArm(AbstractPlant):
     def __check_init__(self):
         check_positive("mass", self.mass)
         check_positive("length", self.length)
+        check_nonnegative("damping", self.damping)
         check_positive("gravity", self.gravity)
 
     @property
@@ -88,13 +89,17 @@ class FunctionPlant(AbstractPlant):
     """Any plant of the form (5) from three functions, e.g. for a new example system.
 
     ``drift_fn(x)``, ``gain_fn(x)`` and ``disturbance_fn(t, x)`` must be JAX-traceable;
-    ``bound`` is the ``ell`` of Assumption 1 that the user asserts.
+    ``bound`` is the ``ell`` of Assumption 1 that the user asserts (``|psi| <= bound``), a
+    finite number ``>= 0``.
     """
 
     drift_fn: Callable = eqx.field(static=True)
     gain_fn: Callable = eqx.field(static=True)
     disturbance_fn: Callable = eqx.field(static=True)
     bound: Array = eqx.field(converter=as_float_array, default=0.0)
+
+    def __check_init__(self):
+        check_nonnegative("bound", self.bound)
 
     def drift(self, x: State) -> Scalar:
         """``f(x)``."""

@@ -11,16 +11,22 @@ from ._predefined_time import predefined_time_law
 from ._validation import (
     as_float_array,
     check_exponent,
+    check_instance,
     check_interval,
     check_nonnegative,
     check_positive,
 )
+
+SWITCHING_HINT = "e.g. HardSign() or SmoothSign(epsilon=0.01)"
 
 
 class AbstractReachingLaw(eqx.Module):
     """``r(s)`` such that the closed loop gives ``s' = -r(s) + (f - fhat) + psi``."""
 
     switching: eqx.AbstractVar[AbstractSwitching]
+
+    def __check_init__(self):
+        check_instance("switching", self.switching, AbstractSwitching, hint=SWITCHING_HINT)
 
     @abc.abstractmethod
     def __call__(self, s: ArrayLike) -> Array:

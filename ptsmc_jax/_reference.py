@@ -7,7 +7,7 @@ import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike
 
-from ._validation import as_float_array
+from ._validation import as_float_array, check_finite
 
 
 class ReferenceSample(NamedTuple):
@@ -34,6 +34,12 @@ class SinusoidalReference(AbstractReference):
     phase: Array = eqx.field(converter=as_float_array, default=0.0)
     offset: Array = eqx.field(converter=as_float_array, default=0.0)
 
+    def __check_init__(self):
+        check_finite("amplitude", self.amplitude)
+        check_finite("frequency", self.frequency)
+        check_finite("phase", self.phase)
+        check_finite("offset", self.offset)
+
     def __call__(self, t: ArrayLike) -> ReferenceSample:
         """Return ``(xd, xd', xd'')`` at time ``t``."""
         angle = self.frequency * t + self.phase
@@ -49,6 +55,9 @@ class ConstantReference(AbstractReference):
     """A set point ``xd = value`` (regulation)."""
 
     value: Array = eqx.field(converter=as_float_array, default=0.0)
+
+    def __check_init__(self):
+        check_finite("value", self.value)
 
     def __call__(self, t: ArrayLike) -> ReferenceSample:
         """Return ``(value, 0, 0)``."""

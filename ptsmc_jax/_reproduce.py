@@ -10,10 +10,12 @@ from typing import Any
 import jax
 import numpy as np
 
+from ._integrate import step_count
 from ._metrics import metrics_from_signals
 from ._paper import PAPER_INITIAL_STATE, paper_example
 from ._params import get_parameters, with_parameters
 from ._simulate import Response, simulate
+from ._validation import check_integer
 
 #: What the paper reports for the settling of e (section IV, text under Fig. 2).
 PAPER_SETTLING_TIMES = {"ptntsmc": 0.2, "fixed_time": 0.42}
@@ -39,6 +41,16 @@ class ReproduceConfig:
     friction: bool = True
     initial_state: tuple[float, float] = PAPER_INITIAL_STATE
     controllers: tuple[str, ...] = ("ptntsmc", "fixed_time")
+
+    def __post_init__(self):
+        steps = step_count(0.0, self.t1, self.dt)
+        check_integer("save_every", self.save_every, lower=1)
+        if steps % self.save_every:
+            raise ValueError(
+                f"t1 = {self.t1!r} with dt = {self.dt!r} is not allowed: it gives {steps} "
+                f"steps, and the figures sample every save_every = {self.save_every}th step, "
+                f"so the number of steps must be a multiple of {self.save_every}"
+            )
 
 
 def _finite_or_none(value: float) -> float | None:

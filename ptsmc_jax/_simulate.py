@@ -9,7 +9,7 @@ from ._approximator import AbstractApproximator
 from ._closed_loop import ClosedLoop
 from ._custom_types import BoxCorner
 from ._integrate import Metrics, RolloutResult, step_count
-from ._validation import check_positive, check_state
+from ._validation import check_instance, check_state
 
 
 class Response(eqx.Module):
@@ -116,9 +116,11 @@ def simulate(
     same shape reuse the compiled rollout.
     """
     check_state("x0", x0, (2,))
-    check_positive("dt", dt)
-    step_count(t0, t1, dt)
+    step_count(t0, t1, dt)  # t0, t1, dt: finite real numbers, dt > 0, (t1 - t0) / dt steps
     solver = diffrax.Euler() if solver is None else solver
+    check_instance(
+        "solver", solver, diffrax.AbstractSolver, hint="e.g. diffrax.Euler() or diffrax.Heun()"
+    )
     return _simulate(
         system,
         jnp.asarray(x0, dtype=float),

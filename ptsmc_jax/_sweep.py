@@ -39,7 +39,7 @@ from ._persistence import atomic_write, system_fingerprint
 from ._reaching import PredefinedTimeReachingLaw
 from ._samplers import AbstractSampler, BoxSampler
 from ._surface import PredefinedTimeSurface
-from ._validation import check_positive
+from ._validation import check_instance, check_positive
 from ._workers import CpuWorkers, Stored, available_cpus, check_workers
 
 #: The columns of ``results.csv``, in order (docs/sweeps.md describes each).
@@ -449,7 +449,11 @@ def sweep(
     (docs/sweeps.md, "Several CPUs"). Not with several JAX processes.
     """
     wall_start = time.perf_counter()
+    check_instance("system", system, ClosedLoop)
     sampler = BoxSampler() if sampler is None else sampler
+    check_instance(
+        "sampler", sampler, AbstractSampler, hint="e.g. BoxSampler(), LogRadiusSampler()"
+    )
     sampler.check_size(n)
     n = int(n)
     if isinstance(chunk_size, bool) or int(chunk_size) != chunk_size or chunk_size < 1:
@@ -462,7 +466,12 @@ def sweep(
     if sliding_tolerance is not None:
         check_positive("sliding_tolerance", sliding_tolerance)
     check_positive("state_bound", state_bound)
-    dtype = jnp.dtype(jnp.result_type(float) if dtype is None else dtype)
+    try:
+        dtype = jnp.dtype(jnp.result_type(float) if dtype is None else dtype)
+    except TypeError:
+        raise ValueError(
+            f"dtype = {dtype!r} is not allowed: use a floating dtype (float32 or float64)"
+        ) from None
     if not jnp.issubdtype(dtype, jnp.floating):
         raise ValueError(f"dtype = {dtype} is not allowed: use a floating dtype")
     if dtype.itemsize > jnp.dtype(jnp.result_type(float)).itemsize:
@@ -470,6 +479,7 @@ def sweep(
             f"dtype = {dtype} needs 64-bit JAX: set jax.config.update('jax_enable_x64', True)"
         )
     solver = diffrax.Euler() if solver is None else solver
+    check_instance("solver", solver, diffrax.AbstractSolver, hint="e.g. diffrax.Euler()")
     if workers is not None:
         check_workers(workers)
         if devices is not None:

@@ -52,7 +52,14 @@ from ._params import (
     with_parameters,
 )
 from ._persistence import atomic_write, system_fingerprint
-from ._validation import check_interval, check_nonnegative, check_positive
+from ._validation import (
+    check_instance,
+    check_integer,
+    check_interval,
+    check_nonnegative,
+    check_positive,
+    check_real,
+)
 from ._workers import CpuWorkers, Stored, check_workers, split
 
 # ---------------------------------------------------------------------------------------------
@@ -178,11 +185,23 @@ def to_unconstrained(
     for name in names:
         constraint = parameter_constraint(name, bounds.get(name))
         value = np.asarray(values[name], dtype=float)
-        u = np.asarray(constraint.to_unconstrained(jnp.asarray(value, dtype=float)))
-        if value.shape != () or not np.isfinite(u):
+        shown = repr(float(value)) if value.shape == () else np.array2string(value)
+        if value.shape != ():
+            raise ValueError(f"{name} = {shown} cannot be tuned: it must be one number")
+        bound = bounds.get(name)
+        if bound is not None and not value > bound * (1 + INTERVAL_MARGIN):
             raise ValueError(
-                f"{name} = {value!r} cannot be tuned: under its reparametrisation it must lie "
-                f"in {constraint.allowed}"
+                f"{name} = {shown} cannot be tuned: it starts at or below its lower bound "
+                f"{bound:.6g} (TuneConfig.lower_bounds; by default the switching gain's bound "
+                "is the plant's disturbance bound). Start above the bound, or pass "
+                "lower_bounds={} (ptsmc tune --lower-bounds none) to tune without it"
+            )
+        u = np.asarray(constraint.to_unconstrained(jnp.asarray(value, dtype=float)))
+        if not np.isfinite(u):
+            raise ValueError(
+                f"{name} = {shown} cannot be tuned: under its reparametrisation it must lie "
+                f"in {constraint.allowed}. To keep {name} at this value, leave it out of the "
+                "tuned parameters (TuneConfig.parameters, ptsmc tune --parameters)"
             )
         entries.append(u)
     return jnp.asarray(np.stack(entries) if entries else np.zeros((0,)), dtype=float)
@@ -300,7 +319,10 @@ class TuningLoss:
 
     def __post_init__(self):
         for name in ("itae", "effort", "chattering", "settling", "target_time"):
+            check_real(name, getattr(self, name))
             check_nonnegative(name, getattr(self, name))
+        for name in ("tolerance", "sharpness"):
+            check_real(name, getattr(self, name))
         if not isinstance(self.hidden_chattering, bool):
             raise ValueError(
                 f"hidden_chattering = {self.hidden_chattering!r} is not allowed: it must be "
@@ -515,6 +537,8 @@ def evaluate_gains(
     Pass the true system for the discontinuous evaluation, or `smooth_surrogate` of it.
     """
     loss = TuningLoss() if loss is None else loss
+    check_instance("loss", loss, TuningLoss)
+    check_instance("system", system, ClosedLoop)
     states = _check_states(initial_states)
     step_count(0.0, t1, dt)
     return _evaluate_jit(system, states, float(t1), float(dt), loss, None)
@@ -726,6 +750,20 @@ GRADIENTS = ("reverse", "forward")
 DEFAULT_BOX = ((-1.0, -1.0), (1.0, 1.0))
 
 
+#: The fields of `TuneConfig` that hold one real number.
+_REAL_FIELDS = (
+    "t1",
+    "dt",
+    "learning_rate",
+    "epsilon_start",
+    "epsilon_end",
+    "anneal_fraction",
+    "friction_smoothing",
+    "evaluation_t1",
+    "evaluation_dt",
+)
+
+
 @dataclasses.dataclass(frozen=True)
 class TuneConfig:
     """Everything `tune` does, as data (saved into report.json).
@@ -779,15 +817,22 @@ class TuneConfig:
     loss: TuningLoss = dataclasses.field(default_factory=TuningLoss)
 
     def __post_init__(self):
-        for name in ("steps", "batch_size", "heldout_size", "seed"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int | np.integer):
-                raise ValueError(f"{name} = {value!r} is not allowed: it must be an integer")
-        check_nonnegative("steps", self.steps)
-        check_interval("batch_size", self.batch_size, lower=1, lower_open=False)
-        check_interval("heldout_size", self.heldout_size, lower=1, lower_open=False)
-        check_nonnegative("seed", self.seed)
+        check_integer("steps", self.steps, lower=0)
+        check_integer("batch_size", self.batch_size, lower=1)
+        check_integer("heldout_size", self.heldout_size, lower=1)
+        check_integer("seed", self.seed, lower=0)
+        for name in _REAL_FIELDS:
+            check_real(name, getattr(self, name))
+        if self.spike_factor is not None:
+            check_real("spike_factor", self.spike_factor)
         if self.parameters is not None:
+            if isinstance(self.parameters, str) or not all(
+                isinstance(name, str) for name in self.parameters
+            ):
+                raise ValueError(
+                    f"parameters = {self.parameters!r} is not allowed: it must be a list of "
+                    'parameter names, e.g. ["K", "eta1"]'
+                )
             object.__setattr__(self, "parameters", tuple(self.parameters))
         if self.lower_bounds is not None:
             if not isinstance(self.lower_bounds, Mapping):
@@ -803,20 +848,26 @@ class TuneConfig:
                     )
                 bounds[str(name)] = float(bound)
             object.__setattr__(self, "lower_bounds", bounds)
-        lower, upper = (
-            np.asarray(self.initial_box[0], float),
-            np.asarray(self.initial_box[1], float),
+        box_error = ValueError(
+            f"initial_box = {self.initial_box!r} is not allowed: it must be "
+            "((x1_lo, x2_lo), (x1_hi, x2_hi)) with finite lo < hi"
         )
-        if lower.shape != (2,) or upper.shape != (2,) or not np.all(lower < upper):
-            raise ValueError(
-                f"initial_box = {self.initial_box!r} is not allowed: it must be "
-                "((x1_lo, x2_lo), (x1_hi, x2_hi)) with lo < hi"
-            )
+        try:
+            lower, upper = (np.asarray(corner, float) for corner in self.initial_box)
+        except (TypeError, ValueError):
+            raise box_error from None
+        if (
+            lower.shape != (2,)
+            or upper.shape != (2,)
+            or not np.all(np.isfinite(lower) & np.isfinite(upper) & (lower < upper))
+        ):
+            raise box_error
         object.__setattr__(
             self, "initial_box", (tuple(map(float, lower)), tuple(map(float, upper)))
         )
         step_count(0.0, self.t1, self.dt)
-        step_count(0.0, self.evaluation_t1, self.evaluation_dt)
+        evaluation = ("t0", "evaluation_t1", "evaluation_dt")
+        step_count(0.0, self.evaluation_t1, self.evaluation_dt, names=evaluation)
         if self.optimizer not in OPTIMIZERS:
             raise ValueError(
                 f"optimizer = {self.optimizer!r} is not allowed: use one of {sorted(OPTIMIZERS)}"
@@ -836,27 +887,26 @@ class TuneConfig:
             raise ValueError(f"gradient = {self.gradient!r} is not allowed: use one of {GRADIENTS}")
         if self.checkpoint_every is not None:
             steps = step_count(0.0, self.t1, self.dt)
-            check_interval("checkpoint_every", self.checkpoint_every, lower=1, lower_open=False)
+            check_integer("checkpoint_every", self.checkpoint_every, lower=1)
             if steps % self.checkpoint_every:
                 raise ValueError(
                     f"checkpoint_every = {self.checkpoint_every!r} is not allowed: it must "
                     f"divide the number of steps {steps}"
                 )
         if self.chunk_size is not None:
-            if isinstance(self.chunk_size, bool) or not isinstance(self.chunk_size, int):
+            check_integer("chunk_size", self.chunk_size, lower=1)
+            if self.chunk_size > self.batch_size:
                 raise ValueError(
-                    f"chunk_size = {self.chunk_size!r} is not allowed: it must be an integer"
+                    f"chunk_size = {self.chunk_size!r} is not allowed: it must be at most the "
+                    f"batch size, batch_size = {self.batch_size}"
                 )
-            check_interval(
-                "chunk_size",
-                self.chunk_size,
-                lower=1,
-                upper=self.batch_size,
-                lower_open=False,
-                upper_open=False,
-            )
         if isinstance(self.loss, Mapping):
             object.__setattr__(self, "loss", TuningLoss(**self.loss))
+        if not isinstance(self.loss, TuningLoss):
+            raise ValueError(
+                f"loss = {self.loss!r} is not allowed: it must be a TuningLoss or a mapping of "
+                "its fields"
+            )
 
     def to_dict(self) -> dict[str, Any]:
         """The configuration as JSON-friendly data (`from_dict` inverts it)."""
@@ -1077,10 +1127,14 @@ def tune(
     bad configuration).
     """
     config = TuneConfig() if config is None else config
+    if isinstance(config, Mapping):
+        config = TuneConfig.from_dict(config)
+    check_instance("config", config, TuneConfig, hint="or a mapping of its fields")
     if workers is not None:
         check_workers(workers)
     if isinstance(system, str):
         system = paper_example(system)
+    check_instance("system", system, ClosedLoop, hint="or a controller name of paper_example")
     names = resolve_parameters(system, config.parameters)
     bounds = resolve_lower_bounds(system, names, config.lower_bounds)
     name = controller_name(system)

@@ -1,4 +1,5 @@
-"""Input checks that raise a ValueError naming the parameter, its value and what is allowed.
+"""Input checks that raise a ValueError naming the parameter, its value and what is allowed
+(`check_instance`, for an object of the wrong class, raises a TypeError in the same form).
 
 Checks run on concrete values only: a traced value (inside ``jit``/``vmap``/``grad``) has no
 value to check at construction time, so it passes through; rollouts flag what goes wrong
@@ -12,13 +13,21 @@ import numpy as np
 from jax.core import Tracer
 
 
-def _concrete(value) -> np.ndarray | None:
+def _concrete(name: str, value) -> np.ndarray | None:
     if isinstance(value, Tracer):
         return None
     try:
         return np.asarray(value, dtype=float)
     except (TypeError, ValueError):
-        raise ValueError(f"expected a real number, got {value!r}") from None
+        raise ValueError(
+            f"{name} = {_short_repr(value)} is not allowed: {name} must be a real number or an "
+            "array of them"
+        ) from None
+
+
+def _short_repr(value, limit: int = 80) -> str:
+    text = repr(value)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
 def _fmt(array: np.ndarray) -> str:
@@ -35,7 +44,7 @@ def check_interval(
     upper_open: bool = True,
 ) -> None:
     """Raise ``ValueError`` unless every element of ``value`` lies in the interval."""
-    array = _concrete(value)
+    array = _concrete(name, value)
     if array is None:
         return
     if array.size == 0:
@@ -63,6 +72,33 @@ def check_exponent(name: str, value) -> None:
     check_interval(name, value, lower=0.0, upper=1.0)
 
 
+def check_finite(name: str, value) -> None:
+    """Raise ``ValueError`` unless every element of ``value`` is a finite number (no NaN/inf)."""
+    array = _concrete(name, value)
+    if array is None:
+        return
+    if array.size == 0:
+        raise ValueError(f"{name} is empty; it must hold at least one value")
+    if not np.all(np.isfinite(array)):
+        raise ValueError(
+            f"{name} = {_fmt(array)} is not allowed: {name} must be finite (no NaN/inf)"
+        )
+
+
+def check_instance(name: str, value, allowed: type | tuple[type, ...], *, hint: str = "") -> None:
+    """Raise ``TypeError`` unless ``value`` is an instance of ``allowed``; ``hint`` (e.g.
+    ``"e.g. HardSign() or SmoothSign(epsilon=0.01)"``) is appended to the message."""
+    if isinstance(value, allowed):
+        return
+    classes = allowed if isinstance(allowed, tuple) else (allowed,)
+    names = " or ".join(cls.__name__ for cls in classes)
+    raise TypeError(
+        f"{name} = {_short_repr(value)} is not allowed: {name} must be an instance of {names}"
+        + (f" ({hint})" if hint else "")
+        + f", not {type(value).__name__}"
+    )
+
+
 def check_state(name: str, value, shape: tuple[int, ...]) -> None:
     """Raise ``ValueError`` unless ``value`` has ``shape`` and holds only finite numbers."""
     if isinstance(value, Tracer):
@@ -85,3 +121,24 @@ def as_float_array(value) -> jax.Array:
     if isinstance(value, Tracer):
         return value
     return jnp.asarray(value, dtype=jnp.result_type(float))
+
+
+def check_real(name: str, value) -> None:
+    """Raise ``ValueError`` unless ``value`` is one real number (not a bool, string or array)."""
+    if isinstance(value, Tracer):
+        return
+    if value is not None and not isinstance(value, bool | str | bytes):
+        try:
+            if np.asarray(value, dtype=float).ndim == 0:
+                return
+        except (TypeError, ValueError):
+            pass
+    raise ValueError(f"{name} = {value!r} is not allowed: {name} must be a real number")
+
+
+def check_integer(name: str, value, *, lower: int | None = None) -> None:
+    """Raise ``ValueError`` unless ``value`` is an integer (not a bool), at least ``lower``."""
+    if isinstance(value, bool) or not isinstance(value, int | np.integer):
+        raise ValueError(f"{name} = {value!r} is not allowed: {name} must be an integer")
+    if lower is not None and value < lower:
+        raise ValueError(f"{name} = {value!r} is not allowed: {name} must be >= {lower}")

@@ -128,6 +128,12 @@ def test_rbf_law(getkey, s):
     assert tree_allclose(derivative.widths, jnp.zeros_like(network.widths), rtol=0, atol=0)
 
 
+@pytest.mark.parametrize("name", ["lambda1", "lambda2", "lambda3", "lambda4"])
+def test_enn_rates_are_checked_under_their_public_names(name):
+    with pytest.raises(ValueError, match=rf"{name} = -1\.0 is not allowed"):
+        pj.enn_adaptation(**{name: -1.0})  # pyright: ignore[reportArgumentType]
+
+
 def test_adaptation_rejects_unknown_field_and_bad_gate():
     with pytest.raises(ValueError, match="gate of 'weights'"):
         pj.GradientAdaptation(rates={"weights": 1.0}, gates={"weights": "sideways"})

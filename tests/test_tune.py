@@ -235,6 +235,41 @@ def test_bad_input_raises_clear_errors(tmp_path, capsys):
     assert "--steps" in capsys.readouterr().err
 
 
+@pytest.mark.parametrize(
+    "fields, pattern",
+    [
+        # Quoted numbers from a JSON --config are refused, not kept as strings.
+        (dict(learning_rate="0.05"), r"learning_rate = '0\.05' .*must be a real number"),
+        (dict(steps="1"), r"steps = '1' .*must be an integer"),
+        (dict(checkpoint_every=2.5), r"checkpoint_every = 2\.5 .*must be an integer"),
+        (dict(t1=float("inf")), r"t1 = inf .*must be finite"),
+        # The evaluation horizon is named as such, not as t1/dt.
+        (dict(evaluation_dt=3e-4), r"evaluation_dt = 0\.0003 .*\(evaluation_t1 - t0\)"),
+        (dict(evaluation_t1=-1.0), r"evaluation_t1 = -1\.0 .*greater than t0"),
+        (dict(parameters="eta1"), r"parameters = 'eta1' .*list of parameter names"),
+        (dict(initial_box=5), r"initial_box = 5 .*\(\(x1_lo, x2_lo\), \(x1_hi, x2_hi\)\)"),
+        (dict(chunk_size=100), r"chunk_size = 100 .*at most the batch size, batch_size = 8"),
+        (dict(loss=5), r"loss = 5 .*TuningLoss"),
+    ],
+)
+def test_bad_configuration_names_the_field(fields, pattern):
+    with pytest.raises(ValueError, match=pattern):
+        pj.TuneConfig(**fields)
+
+
+def test_bad_initial_gains_and_arguments_say_how_to_proceed():
+    # (A start below a lower bound: test_lower_bounds_default_to_the_disturbance_bound...)
+    # A rate frozen at 0 cannot be tuned; the message says to leave it out.
+    with pytest.raises(ValueError, match=r"lambda3 = 0\.0 .*leave it out of the tuned"):
+        pj.tune(with_parameters(pj.paper_example(), {"lambda3": 0.0}), config=CONFIG)
+    with pytest.raises(ValueError, match=r"itae = None .*must be a real number"):
+        pj.TuningLoss(itae=None)  # pyright: ignore[reportArgumentType]
+    with pytest.raises(ValueError, match=r"steps = '2' .*must be an integer"):
+        pj.tune("ptntsmc", config={"steps": "2"})  # pyright: ignore[reportArgumentType]
+    with pytest.raises(TypeError, match=r"config = 3 .*must be an instance of TuneConfig"):
+        pj.tune("ptntsmc", config=3)  # pyright: ignore[reportArgumentType]
+
+
 def test_smooth_surrogate_replaces_only_the_discontinuities():
     system = pj.paper_example("fixed_time")
     surrogate = pj.smooth_surrogate(system, 0.02, 0.01)
@@ -275,9 +310,11 @@ def test_lower_bounds_default_to_the_disturbance_bound_and_are_checked():
         resolve_lower_bounds(pt, ("K",), {"K": -1.0})
     with pytest.raises(ValueError, match="lower_bounds"):
         pj.TuneConfig(lower_bounds=[("K", 1.0)])  # pyright: ignore[reportArgumentType]
-    # A start below the bound cannot be tuned: the message names the gain and the set.
+    # A start below the bound cannot be tuned: the message names the gain, the bound and
+    # how to tune without it.
     weak = with_parameters(pt, {"K": 20.0})
-    with pytest.raises(ValueError, match=r"K = .*20.* must lie in \(22.2"):
+    pattern = r"K = 20\.0 .*below its lower bound 22\.2222.*--lower-bounds none"
+    with pytest.raises(ValueError, match=pattern):
         pj.tune(weak, config=CONFIG)
     # ... unless the bound is lowered or removed.
     u = to_unconstrained(("K",), {"K": 20.0}, {"K": 10.0})

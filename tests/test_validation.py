@@ -3,6 +3,7 @@ named parameters round-trip through params.json."""
 
 import json
 import re
+from typing import Any
 
 import jax.numpy as jnp
 import numpy as np
@@ -98,6 +99,8 @@ def system():
         (dict(t1=0.1, dt=1e-3, tolerance=0.0), r"tolerance = 0\.0 is not allowed"),
         (dict(t1=0.1, dt=1e-3, state_bound=-1.0), r"state_bound = -1\.0 is not allowed"),
         (dict(t1=0.1, dt=1e-3, save_every=3), r"save_every = 3 is not allowed"),
+        # 2.5 does not divide into whole saves: it would end the rollout early.
+        (dict(t1=0.1, dt=1e-3, save_every=2.5), r"save_every = 2\.5 .*must be an integer"),
     ],
 )
 def test_bad_rollout_options_raise(system, options, pattern):
@@ -177,3 +180,187 @@ def test_with_parameters_rejects_bad_values_and_names(tmp_path):
     (tmp_path / "strings.json").write_text(json.dumps({"K": "large"}))
     with pytest.raises(ValueError, match="must map names to numbers"):
         load_parameters(tmp_path / "strings.json")
+
+
+def _untyped(value) -> Any:
+    """``value`` as ``Any``: a wrong type passed on purpose, past the type checker."""
+    return value
+
+
+def _zero_plant(bound) -> pj.FunctionPlant:
+    return pj.FunctionPlant(
+        drift_fn=lambda x: 0.0 * x[0],
+        gain_fn=lambda x: 1.0 + 0.0 * x[0],
+        disturbance_fn=lambda t, x: 0.0 * x[0],
+        bound=bound,
+    )
+
+
+@pytest.mark.parametrize(
+    "build, name, value, allowed",
+    [
+        (lambda: pj.SingleJointArm(damping=np.nan), "damping", np.nan, "[0, inf)"),
+        (lambda: pj.SingleJointArm(damping=np.inf), "damping", np.inf, "[0, inf)"),
+        (lambda: pj.SingleJointArm(damping=-2.0), "damping", -2.0, "[0, inf)"),
+        (lambda: _zero_plant(-1.0), "bound", -1.0, "[0, inf)"),
+        (lambda: _zero_plant(np.nan), "bound", np.nan, "[0, inf)"),
+        (lambda: _zero_plant(np.inf), "bound", np.inf, "[0, inf)"),
+        (lambda: pj.SinusoidalReference(amplitude=np.nan), "amplitude", np.nan, "finite"),
+        (lambda: pj.SinusoidalReference(frequency=np.inf), "frequency", np.inf, "finite"),
+        (lambda: pj.SinusoidalReference(phase=np.nan), "phase", np.nan, "finite"),
+        (lambda: pj.SinusoidalReference(offset=-np.inf), "offset", -np.inf, "finite"),
+        (lambda: pj.ConstantReference(value=np.nan), "value", np.nan, "finite"),
+        (
+            lambda: pj.EmotionalNN.grid((-1, -3), (1, 3), 3, initial_weight=np.nan),
+            "initial_weight",
+            np.nan,
+            "finite",
+        ),
+        (
+            lambda: pj.EmotionalNN.grid((-1, -3), (1, 3), 3, initial_weight=np.inf),
+            "initial_weight",
+            np.inf,
+            "finite",
+        ),
+        (lambda: pj.EmotionalNN.grid((-1, -3), (1, 3), 0), "nodes_per_dim", 0, ">= 1"),
+        (
+            lambda: pj.EmotionalNN.grid((-1, -3), (1, 3), _untyped(2.5)),
+            "nodes_per_dim",
+            2.5,
+            "integer",
+        ),
+        (
+            lambda: pj.EmotionalNN.grid((-1, -3), (1, 3), _untyped("5")),
+            "nodes_per_dim",
+            "5",
+            "integer",
+        ),
+        (
+            lambda: pj.RBFNetwork.grid((-1, -3), (1, 3), _untyped(True)),
+            "nodes_per_dim",
+            True,
+            "integer",
+        ),
+    ],
+)
+def test_bad_plant_reference_and_network_values_raise(build, name, value, allowed):
+    with pytest.raises(ValueError, match=_message(name, value, allowed)):
+        build()
+
+
+@pytest.mark.parametrize(
+    "build, name, shown",
+    [
+        (lambda: pj.EmotionalNN.grid((-1, -3), (np.inf, 3), 3), "upper", "inf"),
+        (lambda: pj.EmotionalNN.grid((np.nan, -3), (1, 3), 3), "lower", "nan"),
+        (lambda: pj.RBFNetwork.grid((-1, -np.inf), (1, 3), 3), "lower", "-inf"),
+    ],
+)
+def test_grid_rejects_non_finite_box(build, name, shown):
+    # Named as the user passed them, not as the width they would have produced.
+    pattern = rf"{name} = \[.*{re.escape(shown)}.*\] is not allowed: {name} must be finite"
+    with pytest.raises(ValueError, match=pattern):
+        build()
+
+
+@pytest.mark.parametrize(
+    "build, name, value, allowed",
+    [
+        (lambda: pj.ptntsmc(switching=_untyped("tanh")), "switching", "tanh", "AbstractSwitching"),
+        (
+            lambda: pj.fixed_time_smc(switching=_untyped("tanh")),
+            "switching",
+            "tanh",
+            "AbstractSwitching",
+        ),
+        (
+            lambda: pj.linear_smc(switching=_untyped("sign")),
+            "switching",
+            "sign",
+            "AbstractSwitching",
+        ),
+        (
+            lambda: pj.finite_time_smc(switching=_untyped(1.0)),
+            "switching",
+            1.0,
+            "AbstractSwitching",
+        ),
+        (
+            lambda: pj.ConstantRateReachingLaw(switching=_untyped("tanh")),
+            "switching",
+            "tanh",
+            "AbstractSwitching",
+        ),
+        (
+            lambda: pj.SlidingModeController(
+                surface=_untyped("x"), reaching_law=pj.ConstantRateReachingLaw()
+            ),
+            "surface",
+            "x",
+            "AbstractSurface",
+        ),
+        (
+            lambda: pj.SlidingModeController(
+                surface=pj.LinearSurface(), reaching_law=_untyped("r")
+            ),
+            "reaching_law",
+            "r",
+            "AbstractReachingLaw",
+        ),
+        (
+            lambda: pj.TerminalSlidingModeController(reaching_law=_untyped("r")),
+            "reaching_law",
+            "r",
+            "AbstractReachingLaw",
+        ),
+    ],
+)
+def test_controller_parts_of_the_wrong_type_raise(build, name, value, allowed):
+    pattern = rf"{_message(name, value)}: {name} must be an instance of {allowed}.*"
+    with pytest.raises(TypeError, match=rf"{pattern}, not {type(value).__name__}$"):
+        build()
+
+
+def test_simulate_rejects_a_solver_that_is_not_a_diffrax_solver(system):
+    pattern = r"solver = 'euler' is not allowed: solver must be an instance of AbstractSolver.*str"
+    with pytest.raises(TypeError, match=pattern):
+        pj.simulate(system, pj.PAPER_INITIAL_STATE, t1=0.01, dt=1e-3, solver=_untyped("euler"))
+
+
+@pytest.mark.parametrize(
+    "options, name, value",
+    [
+        (dict(dt="1e-3"), "dt", "1e-3"),
+        (dict(t1="0.01"), "t1", "0.01"),
+        (dict(t0=None), "t0", None),
+        (dict(t1=True), "t1", True),
+    ],
+)
+def test_simulate_rejects_non_real_times(system, options, name, value):
+    options = dict(t1=0.01, dt=1e-3) | options
+    with pytest.raises(ValueError, match=_message(name, value, "must be a real number")):
+        pj.simulate(system, pj.PAPER_INITIAL_STATE, **options)
+
+
+@pytest.mark.parametrize("options, name", [(dict(t1=np.inf), "t1"), (dict(t0=np.nan), "t0")])
+def test_simulate_rejects_non_finite_times(system, options, name):
+    options = dict(t1=0.01, dt=1e-3) | options
+    with pytest.raises(ValueError, match=rf"{name} = (nan|inf) is not allowed: .*finite"):
+        pj.simulate(system, pj.PAPER_INITIAL_STATE, **options)
+
+
+def test_sweep_rejects_a_sampler_name_and_a_bad_dtype(system):
+    with pytest.raises(TypeError, match=r"sampler = 'box' .*instance of AbstractSampler"):
+        pj.sweep(system, _untyped("box"), n=4)
+    with pytest.raises(ValueError, match=r"dtype = 'foo' is not allowed"):
+        pj.sweep(system, n=4, dtype="foo", t1=0.01)
+
+
+def test_reproduce_refuses_a_horizon_its_figures_cannot_sample(tmp_path, capsys):
+    from ptsmc_jax import cli
+
+    out = tmp_path / "paper"
+    assert cli.main(["reproduce", "--t1", "0.0015", "--out", str(out)]) == 2
+    error = capsys.readouterr().err
+    assert "t1 = 0.0015 with dt = 0.0001 is not allowed: it gives 15 steps" in error
+    assert not out.exists()  # refused before anything is written
