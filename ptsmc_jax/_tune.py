@@ -75,6 +75,14 @@ DEFAULT_TUNED_PARAMETERS: dict[str, tuple[str, ...]] = {
     "ptntsmc": ("K", "eta1", "eta2", *_ENN_RATES),
     "fixed_time": ("xi1", "xi2", "xi3", "xi4", "D2", *_ENN_RATES),
     "linear": ("slope", "rate", "K", *_ENN_RATES),
+    "finite_time": ("beta", "rate", "K", *_ENN_RATES),
+}
+
+#: Parameters whose allowed set couples them with another, which a reparametrisation of each
+#: alone cannot keep: the terminal SMC's ``1 < p/q < 2`` (`TerminalSlidingModeController`).
+COUPLED_PARAMETERS: dict[str, str] = {
+    "p": "p and q of the terminal SMC must keep 1 < p/q < 2 together",
+    "q": "p and q of the terminal SMC must keep 1 < p/q < 2 together",
 }
 
 #: Log-gains are squashed smoothly into [-30, 30]: every float of ``u`` maps to a gain in
@@ -255,8 +263,18 @@ def resolve_parameters(system: ClosedLoop, parameters: Sequence[str] | None) -> 
             "the user chooses (SPEC section 4)"
         )
     unknown = sorted(set(names) - set(available))
+    coupled = sorted(set(names) & set(COUPLED_PARAMETERS) - set(unknown))
+    if coupled:
+        reasons = sorted({COUPLED_PARAMETERS[n] for n in coupled})
+        raise ValueError(
+            f"parameter(s) {coupled} cannot be tuned: {'; '.join(reasons)}, which tuning each "
+            "by its own reparametrisation cannot guarantee; keep them fixed (set them with "
+            "with_parameters or --params)"
+        )
     if unknown:
-        tunable = [n for n in available if n not in PREDEFINED_PARAMETERS]
+        tunable = [
+            n for n in available if n not in PREDEFINED_PARAMETERS and n not in COUPLED_PARAMETERS
+        ]
         raise ValueError(
             f"unknown parameter name(s) {unknown} for controller {controller_name(system)!r}; "
             f"tunable: {tunable}"

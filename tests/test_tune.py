@@ -257,6 +257,15 @@ def test_bad_configuration_names_the_field(fields, pattern):
         pj.TuneConfig(**fields)
 
 
+def test_terminal_smc_tunes_its_gains_but_never_p_and_q_alone():
+    system = pj.paper_example("finite_time")
+    rates = ("lambda1", "lambda2", "lambda3", "lambda4")
+    assert resolve_parameters(system, None) == ("beta", "rate", "K", *rates)
+    for names in (("p",), ("K", "q")):
+        with pytest.raises(ValueError, match=r"cannot be tuned: p and q .*1 < p/q < 2"):
+            resolve_parameters(system, names)
+
+
 def test_bad_initial_gains_and_arguments_say_how_to_proceed():
     # (A start below a lower bound: test_lower_bounds_default_to_the_disturbance_bound...)
     # A rate frozen at 0 cannot be tuned; the message says to leave it out.
