@@ -192,11 +192,24 @@ def load_parameters(path: str | Path) -> tuple[str | None, dict[str, float]]:
         raise ValueError(f"params file {str(path)!r} cannot be read: {error}") from None
     if not isinstance(content, dict):
         raise ValueError(f"params file {str(path)!r} must hold a JSON object")
+    if "controller" in content and "parameters" not in content:
+        raise ValueError(
+            f'params file {str(path)!r} names a controller but has no "parameters" object; '
+            'expected {"controller": NAME, "parameters": {NAME: NUMBER, ...}}'
+        )
     parameters = content.get("parameters", content)
     controller = content.get("controller") if "parameters" in content else None
-    if not isinstance(parameters, dict) or not all(
-        isinstance(value, int | float) and not isinstance(value, bool)
-        for value in parameters.values()
-    ):
+    if controller is not None and not isinstance(controller, str):
+        raise ValueError(
+            f"params file {str(path)!r}: controller = {controller!r} is not allowed: it must be "
+            "a controller name"
+        )
+    if not isinstance(parameters, dict):
         raise ValueError(f"params file {str(path)!r}: parameters must map names to numbers")
+    for name, value in parameters.items():
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ValueError(
+                f"params file {str(path)!r}: {name} = {value!r} is not allowed: parameters "
+                "must map names to numbers"
+            )
     return controller, {str(name): float(value) for name, value in parameters.items()}

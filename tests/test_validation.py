@@ -177,9 +177,15 @@ def test_with_parameters_rejects_bad_values_and_names(tmp_path):
     broken.write_text("{not json")
     with pytest.raises(ValueError, match=r"broken\.json"):
         load_parameters(broken)
-    (tmp_path / "strings.json").write_text(json.dumps({"K": "large"}))
-    with pytest.raises(ValueError, match="must map names to numbers"):
+    (tmp_path / "strings.json").write_text(json.dumps({"K": 30.0, "eta1": "large"}))
+    with pytest.raises(ValueError, match=r"eta1 = 'large' is not allowed: .*names to numbers"):
         load_parameters(tmp_path / "strings.json")
+    (tmp_path / "number.json").write_text(json.dumps({"controller": 42, "parameters": {}}))
+    with pytest.raises(ValueError, match="controller = 42 is not allowed"):
+        load_parameters(tmp_path / "number.json")
+    (tmp_path / "bare.json").write_text(json.dumps({"controller": "ptntsmc", "K": 30.0}))
+    with pytest.raises(ValueError, match='names a controller but has no "parameters"'):
+        load_parameters(tmp_path / "bare.json")
 
 
 def _untyped(value) -> Any:
