@@ -13,7 +13,7 @@ import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike
 
-from ._validation import as_float_array, check_positive
+from ._validation import as_float_array, check_nonnegative, check_positive
 
 
 def abs_power(z: ArrayLike, p: ArrayLike) -> Array:
@@ -36,8 +36,10 @@ def signed_power(z: ArrayLike, p: ArrayLike) -> Array:
 def saturation(x: ArrayLike, h: ArrayLike) -> Array:
     """Saturation (10): ``x`` if ``|x| <= h`` else ``h sign(x)``.
 
-    The print reads ``x <= h``; the function is meant symmetric, ``|x| <= h``.
+    The print reads ``x <= h``; the function is meant symmetric, ``|x| <= h``. ``h`` must be
+    ``>= 0``.
     """
+    check_nonnegative("h", h)
     h = jnp.asarray(h)
     return jnp.clip(x, -h, h)
 

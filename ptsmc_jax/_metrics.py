@@ -2,10 +2,12 @@
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
 from ._closed_loop import Observation
 from ._integrate import Metrics, _accumulate, _finalise, _initial_accumulator, _integrands
+from ._validation import check_positive, check_state
 
 
 def metrics_from_signals(
@@ -19,9 +21,35 @@ def metrics_from_signals(
 ) -> Metrics:
     """Settling and reaching times, ISE/IAE/ITAE, effort, chattering and peak of sampled signals.
 
-    ``time`` must be uniformly spaced. This folds the samples with exactly the update the
-    rollout uses online (`integrate`), so both give the same numbers for the same samples.
+    ``time`` must be uniformly spaced and increasing, with at least two samples, and the
+    signals of its shape; ``ValueError`` otherwise. This folds the samples with exactly the
+    update the rollout uses online (`integrate`), so both give the same numbers for the same
+    samples.
     """
+    samples = np.asarray(time, dtype=float)
+    if samples.ndim != 1 or samples.size < 2:
+        raise ValueError(
+            f"time has shape {samples.shape}; expected a 1-D array of at least 2 samples"
+        )
+    check_state("time", samples, samples.shape)
+    steps = np.diff(samples)
+    if not (np.all(steps > 0) and np.allclose(steps, steps[0], rtol=1e-6, atol=0.0)):
+        raise ValueError(
+            "time is not allowed: it must be uniformly spaced and increasing (steps from "
+            f"{steps.min():g} to {steps.max():g})"
+        )
+    for name, signal in (
+        ("tracking_error", tracking_error),
+        ("sliding", sliding),
+        ("control", control),
+    ):
+        if np.shape(signal) != samples.shape:
+            raise ValueError(
+                f"{name} has shape {np.shape(signal)}; expected the shape of time, {samples.shape}"
+            )
+    check_positive("tolerance", tolerance)
+    if sliding_tolerance is not None:
+        check_positive("sliding_tolerance", sliding_tolerance)
     time = jnp.asarray(time)
     dt = float(time[1] - time[0])
     dtype = time.dtype

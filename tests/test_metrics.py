@@ -158,3 +158,30 @@ def test_nonfinite_state_is_flagged():
     assert np.isfinite(float(rollout.metrics.divergence_time))
     assert tree_isfinite(rollout.ys)
     assert tree_isfinite(rollout.final_state)
+
+
+@pytest.mark.parametrize(
+    "time, kwargs, pattern",
+    [
+        (np.zeros(1), {}, r"time has shape \(1,\); expected a 1-D array of at least 2"),
+        (np.array([0.0, 0.1, 0.3]), {}, r"time is not allowed: it must be uniformly spaced"),
+        (np.array([0.2, 0.1, 0.0]), {}, r"time is not allowed: .*increasing"),
+        (np.array([0.0, np.nan]), {}, r"time = .*nan.* must be finite"),
+        (np.linspace(0, 1, 5), dict(tolerance=-1.0), r"tolerance = -1\.0 is not allowed"),
+        (np.linspace(0, 1, 5), dict(sliding_tolerance=0.0), r"sliding_tolerance = 0\.0"),
+    ],
+)
+def test_metrics_from_signals_rejects_bad_samples(time, kwargs, pattern):
+    signal = np.zeros_like(time)
+    with pytest.raises(ValueError, match=pattern):
+        pj.metrics_from_signals(time, signal, signal, signal, **kwargs)
+
+
+def test_metrics_from_signals_rejects_signals_of_another_length():
+    with pytest.raises(ValueError, match=r"control has shape \(2,\); expected the shape of time"):
+        pj.metrics_from_signals(np.linspace(0, 1, 5), np.zeros(5), np.zeros(5), np.zeros(2))
+
+
+def test_saturation_refuses_a_negative_bound():
+    with pytest.raises(ValueError, match=r"h = -1\.0 is not allowed"):
+        pj.saturation(2.0, -1.0)
