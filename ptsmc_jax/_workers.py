@@ -28,6 +28,8 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from ._validation import check_integer
+
 
 def available_cpus() -> list[int]:
     """The CPUs this process may run on (``os.sched_getaffinity``), sorted."""
@@ -124,8 +126,7 @@ class CpuWorkers:
             check_workers(count)
             self.cpus: tuple[int | None, ...] = tuple(available_cpus()[:count])
         else:
-            if isinstance(count, bool) or not isinstance(count, int) or count < 1:
-                raise ValueError(f"count = {count!r} is not allowed: it must be an integer >= 1")
+            check_integer("count", count, lower=1)
             self.cpus = (None,) * count
         #: What `store` has sent, by key (to decide whether to send again).
         self.stored: dict[str, Any] = {}
