@@ -16,7 +16,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._validation import check_positive
+from ._validation import check_integer, check_positive
 
 Coordinates = Literal["state", "error"]
 
@@ -75,8 +75,7 @@ class AbstractSampler(eqx.Module):
 
     def check_size(self, n: int) -> None:
         """Raise ``ValueError`` if the sampler cannot draw ``n`` points."""
-        if isinstance(n, bool) or int(n) != n or n < 1:
-            raise ValueError(f"N = {n!r} is not allowed: the number of states must be >= 1")
+        check_integer("n", n, lower=1)
 
     def describe(self) -> dict:
         """The sampler as JSON-friendly data (saved in meta.json)."""

@@ -39,7 +39,7 @@ from ._persistence import atomic_write, system_fingerprint
 from ._reaching import PredefinedTimeReachingLaw
 from ._samplers import AbstractSampler, BoxSampler
 from ._surface import PredefinedTimeSurface
-from ._validation import check_instance, check_positive
+from ._validation import check_instance, check_integer, check_positive
 from ._workers import CpuWorkers, Stored, available_cpus, check_workers
 
 #: The columns of ``results.csv``, in order (docs/sweeps.md describes each).
@@ -456,11 +456,9 @@ def sweep(
     )
     sampler.check_size(n)
     n = int(n)
-    if isinstance(chunk_size, bool) or int(chunk_size) != chunk_size or chunk_size < 1:
-        raise ValueError(f"chunk_size = {chunk_size!r} is not allowed: it must be an integer >= 1")
+    check_integer("chunk_size", chunk_size, lower=1)
     chunk_size = min(int(chunk_size), n)
-    if isinstance(seed, bool) or int(seed) != seed or seed < 0:
-        raise ValueError(f"seed = {seed!r} is not allowed: it must be an integer >= 0")
+    check_integer("seed", seed, lower=0)
     num_steps = step_count(t0, t1, dt)
     check_positive("tolerance", tolerance)
     if sliding_tolerance is not None:

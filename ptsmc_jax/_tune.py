@@ -860,10 +860,7 @@ class TuneConfig:
                 )
             bounds = {}
             for name, bound in self.lower_bounds.items():
-                if isinstance(bound, bool) or not isinstance(bound, int | float | np.number):
-                    raise ValueError(
-                        f"lower bound of {name} = {bound!r} is not allowed: it must be a number"
-                    )
+                check_real(f"lower bound of {name}", bound)
                 bounds[str(name)] = float(bound)
             object.__setattr__(self, "lower_bounds", bounds)
         box_error = ValueError(
@@ -883,7 +880,7 @@ class TuneConfig:
         object.__setattr__(
             self, "initial_box", (tuple(map(float, lower)), tuple(map(float, upper)))
         )
-        step_count(0.0, self.t1, self.dt)
+        steps = step_count(0.0, self.t1, self.dt)
         evaluation = ("t0", "evaluation_t1", "evaluation_dt")
         step_count(0.0, self.evaluation_t1, self.evaluation_dt, names=evaluation)
         if self.optimizer not in OPTIMIZERS:
@@ -904,7 +901,6 @@ class TuneConfig:
         if self.gradient not in GRADIENTS:
             raise ValueError(f"gradient = {self.gradient!r} is not allowed: use one of {GRADIENTS}")
         if self.checkpoint_every is not None:
-            steps = step_count(0.0, self.t1, self.dt)
             check_integer("checkpoint_every", self.checkpoint_every, lower=1)
             if steps % self.checkpoint_every:
                 raise ValueError(

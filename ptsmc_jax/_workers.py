@@ -43,8 +43,7 @@ def available_cpus() -> list[int]:
 
 def check_workers(workers: int) -> None:
     """Raise ``ValueError`` unless ``workers`` is 1 to the number of CPUs available."""
-    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
-        raise ValueError(f"workers = {workers!r} is not allowed: it must be an integer >= 1")
+    check_integer("workers", workers, lower=1)
     if workers > len(available_cpus()):
         raise ValueError(
             f"workers = {workers!r} is not allowed: this process may use "
