@@ -360,11 +360,12 @@ def test_sweep_rejects_a_sampler_name_and_a_bad_dtype(system):
         pj.sweep(system, _untyped("box"), n=4)
     with pytest.raises(ValueError, match=r"dtype = 'foo' is not allowed"):
         pj.sweep(system, n=4, dtype="foo", t1=0.01)
-    for options, pattern in (
+    cases: list[tuple[dict[str, Any], str]] = [
         (dict(n=0), r"n = 0 is not allowed: n must be >= 1"),
         (dict(n=4, chunk_size=2.5), r"chunk_size = 2\.5 .*must be an integer"),
         (dict(n=4, seed=-1), r"seed = -1 is not allowed: seed must be >= 0"),
-    ):
+    ]
+    for options, pattern in cases:
         with pytest.raises(ValueError, match=pattern):
             pj.sweep(system, t1=0.01, **options)
 
