@@ -75,7 +75,12 @@ class ClosedLoop(eqx.Module):
         return ClosedLoopState(plant=jnp.asarray(x0), approximator=parameters)
 
     def evaluate(self, t: ArrayLike, state: ClosedLoopState) -> tuple[ClosedLoopState, Observation]:
-        """Return the state derivative and the observed signals at ``(t, state)``."""
+        """Return the state derivative and the observed signals at ``(t, state)``.
+
+        Raises ``ValueError`` if a controller gain is not a scalar
+        (`AbstractController.check_scalar_gains`).
+        """
+        self.controller.check_scalar_gains()
         x = state.plant
         approximator = eqx.combine(state.approximator, self._static_approximator())
         reference = self.reference(t)

@@ -4,7 +4,10 @@ import abc
 from typing import NamedTuple
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
+import numpy as np
+from jax.core import Tracer
 from jaxtyping import Array, ArrayLike
 
 from ._functions import AbstractSwitching, HardSign, signed_power
@@ -43,6 +46,27 @@ class AbstractController(eqx.Module):
     """
 
     reaching_law: eqx.AbstractVar[AbstractReachingLaw]
+
+    def check_scalar_gains(self) -> None:
+        """Raise ``ValueError`` unless every gain (inexact-array leaf) is a scalar.
+
+        The control (24) of one closed loop takes scalar gains. Array-valued gains are a batch
+        of controllers (as ``eqx.filter_vmap`` builds and consumes them): vmap the rollout
+        over the batch, inside which every gain is a scalar again. `ClosedLoop.evaluate`
+        calls this (at trace time under ``jit``), so a batch passed to a single rollout is
+        refused with the gain named instead of failing inside the integrator.
+        """
+        gains = eqx.filter(self, eqx.is_inexact_array)
+        for path, leaf in jax.tree_util.tree_leaves_with_path(gains):
+            if jnp.shape(leaf) != ():
+                name = jax.tree_util.keystr(path).lstrip(".")
+                # Under jit the value is a tracer: only its shape is known.
+                value = "" if isinstance(leaf, Tracer) else f" = {np.asarray(leaf)}"
+                raise ValueError(
+                    f"controller gain {name}{value} of shape {jnp.shape(leaf)} is not "
+                    "allowed: a rollout needs scalar gains; for a batch of controllers, vmap "
+                    "the rollout over them (eqx.filter_vmap)"
+                )
 
     def hidden_chattering_rate(self, s: ArrayLike, input_gain: ArrayLike, dt: float) -> Array:
         """Chattering per unit time that the hard ``sign(s)`` would add where this controller's

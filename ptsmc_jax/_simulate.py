@@ -116,6 +116,7 @@ def simulate(
     same shape reuse the compiled rollout.
     """
     check_state("x0", x0, (2,))
+    system.controller.check_scalar_gains()  # here, outside jit, the message shows the values
     step_count(t0, t1, dt)  # t0, t1, dt: finite real numbers, dt > 0, (t1 - t0) / dt steps
     solver = diffrax.Euler() if solver is None else solver
     check_instance(

@@ -5,6 +5,8 @@ import json
 import re
 from typing import Any
 
+import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -378,3 +380,27 @@ def test_reproduce_refuses_a_horizon_its_figures_cannot_sample(tmp_path, capsys)
     error = capsys.readouterr().err
     assert "t1 = 0.0015 with dt = 0.0001 is not allowed: it gives 15 steps" in error
     assert not out.exists()  # refused before anything is written
+
+
+def test_array_valued_gains_are_refused_by_a_rollout_and_vmapped_as_a_batch(system):
+    """A controller with array-valued gains is a batch: a single rollout refuses it with the
+    gain named (eagerly in `simulate`, at trace time in any rollout), and vmapping the rollout
+    over the batch runs each member, equal to its own single rollout."""
+    batch = eqx.tree_at(lambda s: s.controller, system, pj.ptntsmc(T1=jnp.array([0.5, 0.6])))
+    options: dict[str, Any] = dict(t1=0.02, dt=1e-3, save_every=None)
+    pattern = r"controller gain surface\.T1 = \[0\.5 0\.6\] of shape \(2,\) is not allowed: "
+    with pytest.raises(ValueError, match=pattern + "a rollout needs scalar gains"):
+        pj.simulate(batch, pj.PAPER_INITIAL_STATE, **options)
+    rollout = eqx.filter_jit(
+        lambda s: s.rollout(jnp.asarray(pj.PAPER_INITIAL_STATE), t0=0.0, **options)
+    )
+    with pytest.raises(ValueError, match=r"controller gain surface\.T1 of shape \(2,\) is not"):
+        rollout(batch)  # under jit the gain is a tracer: its shape is named
+    axes = jax.tree.map(lambda _: None, batch)
+    axes = eqx.tree_at(lambda s: s.controller.surface.T1, axes, 0, is_leaf=lambda x: x is None)
+    run = lambda s: pj.simulate(s, pj.PAPER_INITIAL_STATE, **options).states[-1]
+    batched = eqx.filter_vmap(run, in_axes=(axes,))(batch)
+    for i, T1 in enumerate((0.5, 0.6)):
+        single = eqx.tree_at(lambda s: s.controller, system, pj.ptntsmc(T1=T1))
+        np.testing.assert_allclose(batched[i], run(single), rtol=1e-12)
+    assert not np.allclose(batched[0], batched[1])
