@@ -19,7 +19,7 @@ from ._reaching import (
     PredefinedTimeReachingLaw,
 )
 from ._surface import AbstractSurface, FixedTimeSurface, LinearSurface, PredefinedTimeSurface
-from ._validation import as_float_array, check_instance, check_interval, check_positive
+from ._validation import check_instance, check_interval, check_positive, real_array
 
 
 def _switching(switching: AbstractSwitching | None) -> AbstractSwitching:
@@ -108,7 +108,7 @@ class SlidingModeController(AbstractController):
 
     surface: AbstractSurface
     reaching_law: AbstractReachingLaw
-    saturation_bound: Array = eqx.field(converter=as_float_array, default=50.0)
+    saturation_bound: Array = eqx.field(converter=real_array("h"), default=50.0)
 
     def __check_init__(self):
         check_instance(
@@ -234,9 +234,9 @@ class TerminalSlidingModeController(AbstractController):
     manipulators", Automatica 38 (2002) 2159-2167.
     """
 
-    beta: Array = eqx.field(converter=as_float_array, default=10.0)
-    p: Array = eqx.field(converter=as_float_array, default=5.0)
-    q: Array = eqx.field(converter=as_float_array, default=3.0)
+    beta: Array = eqx.field(converter=real_array("beta"), default=10.0)
+    p: Array = eqx.field(converter=real_array("p"), default=5.0)
+    q: Array = eqx.field(converter=real_array("q"), default=3.0)
     reaching_law: AbstractReachingLaw = eqx.field(default_factory=ConstantRateReachingLaw)
 
     def __check_init__(self):

@@ -6,7 +6,7 @@ import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike
 
-from ._validation import as_float_array, check_nonnegative, check_positive
+from ._validation import check_nonnegative, check_positive, real_array
 
 
 class AbstractFriction(eqx.Module):
@@ -44,10 +44,10 @@ class StribeckFriction(AbstractFriction):
     ``-decay |x2|`` (SPEC section 1). ``printed=True`` gives the printed form.
     """
 
-    coulomb: Array = eqx.field(converter=as_float_array, default=0.6)
-    static: Array = eqx.field(converter=as_float_array, default=1.0)
-    decay: Array = eqx.field(converter=as_float_array, default=3.5)
-    threshold: Array = eqx.field(converter=as_float_array, default=0.025)
+    coulomb: Array = eqx.field(converter=real_array("coulomb"), default=0.6)
+    static: Array = eqx.field(converter=real_array("static"), default=1.0)
+    decay: Array = eqx.field(converter=real_array("decay"), default=3.5)
+    threshold: Array = eqx.field(converter=real_array("threshold"), default=0.025)
     printed: bool = eqx.field(static=True, default=False)
 
     def __check_init__(self):
@@ -78,11 +78,11 @@ class SmoothStribeckFriction(AbstractFriction):
     ``smoothing`` around ``De``; it tends to `StribeckFriction` as ``smoothing -> 0``.
     """
 
-    coulomb: Array = eqx.field(converter=as_float_array, default=0.6)
-    static: Array = eqx.field(converter=as_float_array, default=1.0)
-    decay: Array = eqx.field(converter=as_float_array, default=3.5)
-    threshold: Array = eqx.field(converter=as_float_array, default=0.025)
-    smoothing: Array = eqx.field(converter=as_float_array, default=2.5e-3)
+    coulomb: Array = eqx.field(converter=real_array("coulomb"), default=0.6)
+    static: Array = eqx.field(converter=real_array("static"), default=1.0)
+    decay: Array = eqx.field(converter=real_array("decay"), default=3.5)
+    threshold: Array = eqx.field(converter=real_array("threshold"), default=0.025)
+    smoothing: Array = eqx.field(converter=real_array("smoothing"), default=2.5e-3)
 
     def __check_init__(self):
         check_nonnegative("coulomb", self.coulomb)

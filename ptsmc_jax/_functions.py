@@ -13,7 +13,7 @@ import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike
 
-from ._validation import as_float_array, check_nonnegative, check_positive
+from ._validation import check_nonnegative, check_positive, real_array
 
 
 def abs_power(z: ArrayLike, p: ArrayLike) -> Array:
@@ -107,7 +107,7 @@ class SmoothSign(AbstractSwitching):
     ``epsilon`` is an array leaf so it can be annealed or vmapped without recompiling.
     """
 
-    epsilon: Array = eqx.field(converter=as_float_array)
+    epsilon: Array = eqx.field(converter=real_array("epsilon"))
 
     def __check_init__(self):
         check_positive("epsilon", self.epsilon)

@@ -9,7 +9,7 @@ from jaxtyping import Array, ArrayLike
 
 from ._custom_types import Scalar, State
 from ._friction import AbstractFriction, StribeckFriction
-from ._validation import as_float_array, check_nonnegative, check_positive
+from ._validation import check_nonnegative, check_positive, real_array
 
 
 class AbstractPlant(eqx.Module):
@@ -49,10 +49,10 @@ class SingleJointArm(AbstractPlant):
     so ``f(x) = -(d x2 + m g0 l cos x1)/I``, ``g = 1/I`` and ``psi = -psi_d/I``.
     """
 
-    mass: Array = eqx.field(converter=as_float_array, default=1.5)
-    length: Array = eqx.field(converter=as_float_array, default=0.3)
-    damping: Array = eqx.field(converter=as_float_array, default=2.0)
-    gravity: Array = eqx.field(converter=as_float_array, default=10.0)
+    mass: Array = eqx.field(converter=real_array("mass"), default=1.5)
+    length: Array = eqx.field(converter=real_array("length"), default=0.3)
+    damping: Array = eqx.field(converter=real_array("damping"), default=2.0)
+    gravity: Array = eqx.field(converter=real_array("gravity"), default=10.0)
     friction: AbstractFriction = eqx.field(default_factory=StribeckFriction)
 
     def __check_init__(self):
@@ -96,7 +96,7 @@ class FunctionPlant(AbstractPlant):
     drift_fn: Callable = eqx.field(static=True)
     gain_fn: Callable = eqx.field(static=True)
     disturbance_fn: Callable = eqx.field(static=True)
-    bound: Array = eqx.field(converter=as_float_array, default=0.0)
+    bound: Array = eqx.field(converter=real_array("bound"), default=0.0)
 
     def __check_init__(self):
         check_nonnegative("bound", self.bound)

@@ -9,12 +9,12 @@ from jaxtyping import Array, ArrayLike
 from ._functions import AbstractSwitching, HardSign, signed_power, switching_exponent
 from ._predefined_time import predefined_time_law
 from ._validation import (
-    as_float_array,
     check_exponent,
     check_instance,
     check_interval,
     check_nonnegative,
     check_positive,
+    real_array,
 )
 
 SWITCHING_HINT = "e.g. HardSign() or SmoothSign(epsilon=0.01)"
@@ -46,11 +46,11 @@ class PredefinedTimeReachingLaw(AbstractReachingLaw):
     exceed the bound on approximation error plus disturbance (39)-(40).
     """
 
-    T2: Array = eqx.field(converter=as_float_array, default=0.5)
-    eta2: Array = eqx.field(converter=as_float_array, default=0.2)
-    alpha: Array = eqx.field(converter=as_float_array, default=1.0)
-    beta: Array = eqx.field(converter=as_float_array, default=1.0)
-    K: Array = eqx.field(converter=as_float_array, default=30.0)
+    T2: Array = eqx.field(converter=real_array("T2"), default=0.5)
+    eta2: Array = eqx.field(converter=real_array("eta2"), default=0.2)
+    alpha: Array = eqx.field(converter=real_array("alpha"), default=1.0)
+    beta: Array = eqx.field(converter=real_array("beta"), default=1.0)
+    K: Array = eqx.field(converter=real_array("K"), default=30.0)
     switching: AbstractSwitching = eqx.field(default_factory=HardSign)
 
     def __check_init__(self):
@@ -77,11 +77,11 @@ class FixedTimeReachingLaw(AbstractReachingLaw):
     ``l3``, ``l4`` switch between ``v1``/``v2`` inside ``|s| < 1`` and 1 outside, like (50).
     """
 
-    xi3: Array = eqx.field(converter=as_float_array, default=10.0)
-    xi4: Array = eqx.field(converter=as_float_array, default=10.0)
-    v1: Array = eqx.field(converter=as_float_array, default=0.6)
-    v2: Array = eqx.field(converter=as_float_array, default=1.4)
-    D2: Array = eqx.field(converter=as_float_array, default=30.0)
+    xi3: Array = eqx.field(converter=real_array("xi3"), default=10.0)
+    xi4: Array = eqx.field(converter=real_array("xi4"), default=10.0)
+    v1: Array = eqx.field(converter=real_array("v1"), default=0.6)
+    v2: Array = eqx.field(converter=real_array("v2"), default=1.4)
+    D2: Array = eqx.field(converter=real_array("D2"), default=30.0)
     switching: AbstractSwitching = eqx.field(default_factory=HardSign)
 
     def __check_init__(self):
@@ -111,8 +111,8 @@ class FixedTimeReachingLaw(AbstractReachingLaw):
 class ConstantRateReachingLaw(AbstractReachingLaw):
     """``r(s) = k s + K sign(s)``: the conventional exponential reaching law."""
 
-    rate: Array = eqx.field(converter=as_float_array, default=10.0)
-    K: Array = eqx.field(converter=as_float_array, default=30.0)
+    rate: Array = eqx.field(converter=real_array("rate"), default=10.0)
+    K: Array = eqx.field(converter=real_array("K"), default=30.0)
     switching: AbstractSwitching = eqx.field(default_factory=HardSign)
 
     def __check_init__(self):

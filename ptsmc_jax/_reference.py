@@ -7,7 +7,7 @@ import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike
 
-from ._validation import as_float_array, check_finite
+from ._validation import check_finite, real_array
 
 
 class ReferenceSample(NamedTuple):
@@ -29,10 +29,10 @@ class AbstractReference(eqx.Module):
 class SinusoidalReference(AbstractReference):
     """``xd = offset + amplitude sin(frequency t + phase)``; the paper's is ``sin(pi t / 3)``."""
 
-    amplitude: Array = eqx.field(converter=as_float_array, default=1.0)
-    frequency: Array = eqx.field(converter=as_float_array, default=jnp.pi / 3)
-    phase: Array = eqx.field(converter=as_float_array, default=0.0)
-    offset: Array = eqx.field(converter=as_float_array, default=0.0)
+    amplitude: Array = eqx.field(converter=real_array("amplitude"), default=1.0)
+    frequency: Array = eqx.field(converter=real_array("frequency"), default=jnp.pi / 3)
+    phase: Array = eqx.field(converter=real_array("phase"), default=0.0)
+    offset: Array = eqx.field(converter=real_array("offset"), default=0.0)
 
     def __check_init__(self):
         check_finite("amplitude", self.amplitude)
@@ -54,7 +54,7 @@ class SinusoidalReference(AbstractReference):
 class ConstantReference(AbstractReference):
     """A set point ``xd = value`` (regulation)."""
 
-    value: Array = eqx.field(converter=as_float_array, default=0.0)
+    value: Array = eqx.field(converter=real_array("value"), default=0.0)
 
     def __check_init__(self):
         check_finite("value", self.value)

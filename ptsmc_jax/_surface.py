@@ -9,7 +9,7 @@ from jaxtyping import Array, ArrayLike
 
 from ._functions import abs_power, saturated_singular_product, signed_power, switching_exponent
 from ._predefined_time import predefined_time_law, predefined_time_law_slope
-from ._validation import as_float_array, check_exponent, check_interval, check_positive
+from ._validation import check_exponent, check_interval, check_positive, real_array
 
 
 class SurfaceRate(NamedTuple):
@@ -45,10 +45,10 @@ class PredefinedTimeSurface(AbstractSurface):
     step (32) show that only the singular term needs it, so only it is saturated.
     """
 
-    T1: Array = eqx.field(converter=as_float_array, default=0.5)
-    eta1: Array = eqx.field(converter=as_float_array, default=0.2)
-    alpha: Array = eqx.field(converter=as_float_array, default=1.0)
-    beta: Array = eqx.field(converter=as_float_array, default=1.0)
+    T1: Array = eqx.field(converter=real_array("T1"), default=0.5)
+    eta1: Array = eqx.field(converter=real_array("eta1"), default=0.2)
+    alpha: Array = eqx.field(converter=real_array("alpha"), default=1.0)
+    beta: Array = eqx.field(converter=real_array("beta"), default=1.0)
 
     def __check_init__(self):
         check_positive("T1", self.T1)
@@ -82,10 +82,10 @@ class FixedTimeSurface(AbstractSurface):
     singular at ``e = 0`` since ``l1 - 1 = z1 - 1 < 0`` there.
     """
 
-    xi1: Array = eqx.field(converter=as_float_array, default=4.0)
-    xi2: Array = eqx.field(converter=as_float_array, default=4.0)
-    z1: Array = eqx.field(converter=as_float_array, default=0.6)
-    z2: Array = eqx.field(converter=as_float_array, default=1.4)
+    xi1: Array = eqx.field(converter=real_array("xi1"), default=4.0)
+    xi2: Array = eqx.field(converter=real_array("xi2"), default=4.0)
+    z1: Array = eqx.field(converter=real_array("z1"), default=0.6)
+    z2: Array = eqx.field(converter=real_array("z2"), default=1.4)
 
     def __check_init__(self):
         check_positive("xi1", self.xi1)
@@ -115,7 +115,7 @@ class FixedTimeSurface(AbstractSurface):
 class LinearSurface(AbstractSurface):
     """The conventional linear surface ``s = e' + c e``: asymptotic convergence on ``s = 0``."""
 
-    slope: Array = eqx.field(converter=as_float_array, default=5.0)
+    slope: Array = eqx.field(converter=real_array("slope"), default=5.0)
 
     def __check_init__(self):
         check_positive("slope", self.slope)

@@ -7,6 +7,8 @@ numerically instead (see ``RolloutResult``).
 """
 
 import math
+from collections.abc import Callable
+from typing import Any
 
 import jax
 import numpy as np
@@ -114,13 +116,31 @@ def check_state(name: str, value, shape: tuple[int, ...]) -> None:
         )
 
 
-def as_float_array(value) -> jax.Array:
-    """Convert a gain to a (non-weakly-typed) floating array leaf of the default float dtype."""
+def real_array(name: str) -> Callable[[Any], jax.Array]:
+    """A field converter to a (non-weakly-typed) floating array leaf of the default float dtype.
+
+    Raises ``ValueError`` naming ``name`` for what is not real numbers: a string, a bool,
+    ``None``, a complex number or an object (array-valued gains, a batch, pass).
+    """
     import jax.numpy as jnp
 
-    if isinstance(value, Tracer):
-        return value
-    return jnp.asarray(value, dtype=jnp.result_type(float))
+    def convert(value) -> jax.Array:
+        if isinstance(value, Tracer):
+            return value
+        kind = value.dtype.kind if isinstance(value, jax.Array) else None
+        if kind is None and not isinstance(value, str | bytes):
+            try:
+                kind = np.asarray(value).dtype.kind
+            except (TypeError, ValueError):
+                kind = None
+        if kind not in ("i", "u", "f"):
+            raise ValueError(
+                f"{name} = {_short_repr(value)} is not allowed: {name} must be a real number "
+                "(or an array of them)"
+            )
+        return jnp.asarray(value, dtype=jnp.result_type(float))
+
+    return convert
 
 
 def check_real(name: str, value) -> None:

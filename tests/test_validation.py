@@ -404,3 +404,25 @@ def test_array_valued_gains_are_refused_by_a_rollout_and_vmapped_as_a_batch(syst
         single = eqx.tree_at(lambda s: s.controller, system, pj.ptntsmc(T1=T1))
         np.testing.assert_allclose(batched[i], run(single), rtol=1e-12)
     assert not np.allclose(batched[0], batched[1])
+
+
+@pytest.mark.parametrize(
+    "build, name, value",
+    [
+        (lambda: pj.ptntsmc(K=_untyped("a")), "K", "a"),
+        (lambda: pj.ptntsmc(K=_untyped("30")), "K", "30"),
+        (lambda: pj.ptntsmc(K=_untyped(None)), "K", None),
+        (lambda: pj.ptntsmc(eta1=_untyped(True)), "eta1", True),
+        (lambda: pj.ptntsmc(h=_untyped("x")), "h", "x"),
+        (lambda: pj.fixed_time_smc(D2=_untyped(1j)), "D2", 1j),
+        (lambda: pj.SingleJointArm(mass=_untyped("a")), "mass", "a"),
+        (lambda: pj.SinusoidalReference(frequency=_untyped("a")), "frequency", "a"),
+        (lambda: pj.SmoothSign(epsilon=_untyped("a")), "epsilon", "a"),
+        (lambda: with_parameters(pj.paper_example(), {"K": _untyped("a")}), "K", "a"),
+    ],
+)
+def test_a_gain_that_is_not_a_real_number_is_named(build, name, value):
+    """The field converter of every gain names it: a string, bool, None or complex number
+    used to fail inside jnp.asarray with no name (or, for a bool, pass as 0/1)."""
+    with pytest.raises(ValueError, match=rf"^{_message(name, value)}: {name} must be a real"):
+        build()
