@@ -9,7 +9,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike, PyTree
 
 from ._approximator import AbstractApproximator, EmotionalNN
-from ._validation import check_nonnegative
+from ._validation import check_bool, check_nonnegative
 
 Gate = Literal["s", "positive_part", "negated"]
 _GATES = ("s", "positive_part", "negated")
@@ -104,6 +104,7 @@ def enn_adaptation(
     large because ``f`` of the arm is of order 100 (``m g0 l / I = 100``) and must be learnt
     within a fraction of ``T2``; centres and widths adapt slowly so the basis stays spread.
     """
+    check_bool("printed_ofc_sign", printed_ofc_sign)
     for name, rate in (
         ("lambda1", lambda1),
         ("lambda2", lambda2),

@@ -16,7 +16,7 @@ from jaxtyping import Array, Float, PRNGKeyArray
 
 from ._custom_types import BoxCorner, Scalar
 from ._plant import AbstractPlant
-from ._validation import check_finite, check_integer, check_positive
+from ._validation import check_finite, check_instance, check_integer, check_positive
 
 
 class AbstractApproximator(eqx.Module):
@@ -46,7 +46,16 @@ def _grid(lower: BoxCorner, upper: BoxCorner, nodes_per_dim: int) -> tuple[np.nd
 def gaussian_basis(
     delta: Float[Array, " n"], centres: Float[Array, "j n"], widths: Float[Array, " j"]
 ) -> Float[Array, " j"]:
-    """The hypothalamus layer (12): ``g_i = exp(-||delta - gamma_i||^2 / b_i^2)``."""
+    """The hypothalamus layer (12): ``g_i = exp(-||delta - gamma_i||^2 / b_i^2)``.
+
+    Raises ``ValueError`` unless ``delta`` has one entry per coordinate of the centres.
+    """
+    if jnp.shape(delta) != centres.shape[-1:]:
+        raise ValueError(
+            f"the network input delta has shape {jnp.shape(delta)}, but the centres have shape "
+            f"{centres.shape}: the box of the grid (lower, upper) must have one dimension per "
+            "entry of the input (two: the plant state, or (e, e'))"
+        )
     # The sum over the (short) input axis is written out: XLA on CPU sends a jnp.sum fused
     # with exp to a slow library reduction (docs/benchmarks.md); the arithmetic is the same.
     squared_distance = sum(jnp.square(delta[i] - centres[:, i]) for i in range(centres.shape[-1]))
@@ -158,6 +167,10 @@ class MLPApproximator(AbstractApproximator):
         cls, *, in_size: int = 2, width: int = 16, depth: int = 2, key: PRNGKeyArray
     ) -> "MLPApproximator":
         """An MLP with a zero last layer, so ``fhat = 0`` at the start like the RBF networks."""
+        check_integer("in_size", in_size, lower=1)
+        check_integer("width", width, lower=1)
+        check_integer("depth", depth, lower=0)
+        check_instance("key", key, jax.Array, hint="a PRNG key, e.g. jax.random.key(0)")
         mlp = eqx.nn.MLP(in_size, "scalar", width, depth, activation=jax.nn.tanh, key=key)
         last = mlp.layers[-1]
         mlp = eqx.tree_at(
@@ -176,6 +189,9 @@ class ExactModel(AbstractApproximator):
     """``fhat = f``: the model-based controller (needs the network input to be the state)."""
 
     plant: AbstractPlant
+
+    def __check_init__(self):
+        check_instance("plant", self.plant, AbstractPlant, hint="e.g. SingleJointArm()")
 
     def __call__(self, delta: Float[Array, " n"]) -> Scalar:
         """``fhat(x) = f(x)`` of the plant."""

@@ -3,6 +3,7 @@
 from typing import Any, Literal, NamedTuple
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike, PyTree
 
@@ -13,6 +14,7 @@ from ._custom_types import State
 from ._integrate import Rollout, integrate
 from ._plant import AbstractPlant
 from ._reference import AbstractReference, SinusoidalReference
+from ._validation import check_instance
 
 
 class ClosedLoopState(NamedTuple):
@@ -54,6 +56,14 @@ class ClosedLoop(eqx.Module):
     approximator_input: Literal["state", "error"] = eqx.field(static=True, default="state")
 
     def __check_init__(self):
+        for name, part, kind, hint in (
+            ("plant", self.plant, AbstractPlant, "e.g. SingleJointArm()"),
+            ("controller", self.controller, AbstractController, "e.g. ptntsmc()"),
+            ("approximator", self.approximator, AbstractApproximator, "e.g. EmotionalNN.grid(...)"),
+            ("adaptation", self.adaptation, GradientAdaptation, "e.g. enn_adaptation()"),
+            ("reference", self.reference, AbstractReference, "e.g. SinusoidalReference()"),
+        ):
+            check_instance(name, part, kind, hint=hint)
         if self.approximator_input not in ("state", "error"):
             raise ValueError(
                 f"approximator_input = {self.approximator_input!r} is not allowed: "
@@ -65,6 +75,26 @@ class ClosedLoop(eqx.Module):
                 "of the plant state"
             )
         self.adaptation.check_fields(self.approximator)
+        self._check_approximator_shapes()
+
+    def _check_approximator_shapes(self) -> None:
+        """Raise ``ValueError`` unless the approximator maps the network input ``delta`` (two
+        entries: the plant state or ``(e, e')``) to a scalar ``fhat``."""
+        delta = jax.ShapeDtypeStruct((2,), jnp.result_type(float))
+        try:
+            fhat = jax.eval_shape(self.approximator, delta)
+        except ValueError:
+            raise  # the approximator's own message (e.g. gaussian_basis's) says what is wrong
+        except TypeError as error:
+            raise ValueError(
+                f"approximator {type(self.approximator).__name__} does not accept the network "
+                f"input delta of shape (2,) ({self.approximator_input!r}): {error}"
+            ) from error
+        if fhat.shape != ():
+            raise ValueError(
+                f"approximator {type(self.approximator).__name__} returns fhat of shape "
+                f"{fhat.shape}; it must return a scalar"
+            )
 
     def _static_approximator(self) -> AbstractApproximator:
         return eqx.partition(self.approximator, eqx.is_inexact_array)[1]

@@ -6,7 +6,7 @@ import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike
 
-from ._validation import check_nonnegative, check_positive, real_array
+from ._validation import check_bool, check_nonnegative, check_positive, real_array
 
 
 class AbstractFriction(eqx.Module):
@@ -55,6 +55,7 @@ class StribeckFriction(AbstractFriction):
         check_nonnegative("static", self.static)
         check_nonnegative("decay", self.decay)
         check_positive("threshold", self.threshold)
+        check_bool("printed", self.printed)
 
     def __call__(self, velocity: ArrayLike) -> Array:
         """Return ``psi_d(x2)`` of (48)."""

@@ -38,7 +38,7 @@ class Metrics(eqx.Module):
 
     - ``settling_time``: the time of the first sample after the last one with
       ``|e| > tolerance`` (``t0`` if ``|e|`` never leaves the band, ``inf`` if it is outside at
-      the end); resolution one step.
+      the end or the trajectory diverged); resolution one step.
     - ``reaching_time``: the same on ``s``, with the band ``sliding_tolerance``.
     - ``ise``, ``iae``, ``itae``: integrals of ``e^2``, ``|e|``, ``t|e|``; ``control_effort``:
       integral of ``u^2`` (trapezoidal rule on the step grid).
@@ -131,9 +131,13 @@ def _finalise(acc: _Accumulator, last_values: Array, t1: float, dt: float) -> Me
     # half of the two end samples.
     correction = 0.5 * dt * (acc.first + last_values)
     not_settled = t1 + 0.5 * dt
+    # A trajectory that diverged has not settled, whatever its error did before.
+    diverged = jnp.isfinite(acc.divergence_time)
     return Metrics(
-        settling_time=jnp.where(acc.error_exit > not_settled, jnp.inf, acc.error_exit),
-        reaching_time=jnp.where(acc.sliding_exit > not_settled, jnp.inf, acc.sliding_exit),
+        settling_time=jnp.where(diverged | (acc.error_exit > not_settled), jnp.inf, acc.error_exit),
+        reaching_time=jnp.where(
+            diverged | (acc.sliding_exit > not_settled), jnp.inf, acc.sliding_exit
+        ),
         ise=acc.ise - correction[0],
         iae=acc.iae - correction[1],
         itae=acc.itae - correction[2],

@@ -24,7 +24,9 @@ def metrics_from_signals(
     ``time`` must be uniformly spaced and increasing, with at least two samples, and the
     signals of its shape; ``ValueError`` otherwise. This folds the samples with exactly the
     update the rollout uses online (`integrate`), so both give the same numbers for the same
-    samples.
+    samples. A non-finite sample of a signal is a divergence, as in a rollout: the metrics
+    stop before it, ``divergence_time`` is its time, and the settling and reaching times are
+    ``inf``.
     """
     samples = np.asarray(time, dtype=float)
     if samples.ndim != 1 or samples.size < 2:
@@ -62,16 +64,27 @@ def metrics_from_signals(
         control=jnp.asarray(control, dtype),
         estimate=zero,
     )
-    alive = jnp.asarray(True)
+    finite = (
+        jnp.isfinite(observations.tracking_error)
+        & jnp.isfinite(observations.sliding)
+        & jnp.isfinite(observations.control)
+    )
+    alive = jnp.cumprod(finite).astype(bool)  # every sample up to this one is finite
     sliding_tolerance = tolerance if sliding_tolerance is None else sliding_tolerance
 
     def fold(acc, sample):
-        k, t, observation = sample
+        k, t, observation, alive = sample
         return _accumulate(acc, k, t, dt, observation, tolerance, sliding_tolerance, alive), None
 
     indices = jnp.arange(time.shape[0])
     acc, _ = jax.lax.scan(
-        fold, _initial_accumulator(float(time[0]), dtype), (indices, time, observations)
+        fold, _initial_accumulator(float(time[0]), dtype), (indices, time, observations, alive)
     )
-    last: Array = _integrands(time[-1], observations.tracking_error[-1], observations.control[-1])
+    first_bad = jnp.argmin(alive)
+    acc = acc._replace(divergence_time=jnp.where(alive[-1], jnp.inf, time[first_bad]))
+    last: Array = jnp.where(
+        alive[-1],
+        _integrands(time[-1], observations.tracking_error[-1], observations.control[-1]),
+        0.0,
+    )
     return _finalise(acc, last, float(time[-1]), dt)

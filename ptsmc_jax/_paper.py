@@ -23,6 +23,7 @@ from ._controller import (
 from ._friction import NoFriction, StribeckFriction
 from ._plant import SingleJointArm
 from ._reference import SinusoidalReference
+from ._validation import check_bool
 
 ControllerName = Literal["ptntsmc", "fixed_time", "finite_time", "linear"]
 ApproximatorName = Literal["enn", "rbf", "exact", "none"]
@@ -78,6 +79,7 @@ def paper_example(
     ``approximator`` is ``"enn"`` (12)-(18), ``"rbf"``, ``"exact"`` (``fhat = f``) or
     ``"none"`` (``fhat = 0``). ``friction=False`` removes the disturbance.
     """
+    check_bool("friction", friction)
     plant = SingleJointArm(friction=StribeckFriction() if friction else NoFriction())
     approx, adaptation = default_approximator(approximator, plant)
     return ClosedLoop(

@@ -9,7 +9,7 @@ from jaxtyping import Array, ArrayLike
 
 from ._custom_types import Scalar, State
 from ._friction import AbstractFriction, StribeckFriction
-from ._validation import check_nonnegative, check_positive, real_array
+from ._validation import check_callable, check_nonnegative, check_positive, real_array
 
 
 class AbstractPlant(eqx.Module):
@@ -99,6 +99,9 @@ class FunctionPlant(AbstractPlant):
     bound: Array = eqx.field(converter=real_array("bound"), default=0.0)
 
     def __check_init__(self):
+        check_callable("drift_fn", self.drift_fn)
+        check_callable("gain_fn", self.gain_fn)
+        check_callable("disturbance_fn", self.disturbance_fn)
         check_nonnegative("bound", self.bound)
 
     def drift(self, x: State) -> Scalar:

@@ -15,7 +15,7 @@ from ._metrics import metrics_from_signals
 from ._paper import PAPER_INITIAL_STATE, paper_example
 from ._params import get_parameters, with_parameters
 from ._simulate import Response, simulate
-from ._validation import check_integer
+from ._validation import check_bool, check_integer
 
 #: What the paper reports for the settling of e (section IV, text under Fig. 2).
 PAPER_SETTLING_TIMES = {"ptntsmc": 0.2, "fixed_time": 0.42}
@@ -45,6 +45,7 @@ class ReproduceConfig:
     def __post_init__(self):
         steps = step_count(0.0, self.t1, self.dt)
         check_integer("save_every", self.save_every, lower=1)
+        check_bool("friction", self.friction)
         if steps % self.save_every:
             raise ValueError(
                 f"t1 = {self.t1!r} with dt = {self.dt!r} is not allowed: it gives {steps} "

@@ -115,6 +115,7 @@ def simulate(
     Compiled once per ``system`` structure and set of options: new gains or a new ``x0`` of the
     same shape reuse the compiled rollout.
     """
+    check_instance("system", system, ClosedLoop, hint='e.g. paper_example("ptntsmc")')
     check_state("x0", x0, (2,))
     system.controller.check_scalar_gains()  # here, outside jit, the message shows the values
     step_count(t0, t1, dt)  # t0, t1, dt: finite real numbers, dt > 0, (t1 - t0) / dt steps

@@ -93,7 +93,8 @@ def check_instance(name: str, value, allowed: type | tuple[type, ...], *, hint: 
     if isinstance(value, allowed):
         return
     classes = allowed if isinstance(allowed, tuple) else (allowed,)
-    names = " or ".join(cls.__name__ for cls in classes)
+    # (the last component: jax.Array's __name__ is "jaxlib._jax.Array")
+    names = " or ".join(cls.__name__.rsplit(".", 1)[-1] for cls in classes)
     raise TypeError(
         f"{name} = {_short_repr(value)} is not allowed: {name} must be an instance of {names}"
         + (f" ({hint})" if hint else "")
@@ -154,6 +155,22 @@ def check_real(name: str, value) -> None:
         except (TypeError, ValueError):
             pass
     raise ValueError(f"{name} = {value!r} is not allowed: {name} must be a real number")
+
+
+def check_bool(name: str, value) -> None:
+    """Raise ``ValueError`` unless ``value`` is ``True`` or ``False`` (a string such as
+    ``'no'`` would otherwise count as true)."""
+    if not isinstance(value, bool | np.bool_):
+        raise ValueError(f"{name} = {value!r} is not allowed: {name} must be True or False")
+
+
+def check_callable(name: str, value) -> None:
+    """Raise ``TypeError`` unless ``value`` is callable."""
+    if not callable(value):
+        raise TypeError(
+            f"{name} = {_short_repr(value)} is not allowed: {name} must be callable, "
+            f"not {type(value).__name__}"
+        )
 
 
 def check_integer(name: str, value, *, lower: int | None = None) -> None:

@@ -126,6 +126,10 @@ def test_divergence_is_flagged_per_trajectory(diverging_rollouts):
     divergence_time = np.asarray(responses.metrics.divergence_time)
     assert np.all(np.isfinite(divergence_time[[0, 2]])) and np.all(divergence_time[[0, 2]] < 1.0)
     assert divergence_time[1] == np.inf
+    # A diverged trajectory has not settled, whatever its error did before it diverged.
+    settling = np.asarray(responses.metrics.settling_time)
+    assert np.all(np.isinf(settling[[0, 2]])) and np.isfinite(settling[1])
+    assert np.all(np.isinf(np.asarray(responses.metrics.reaching_time)[[0, 2]]))
     # Nothing non-finite leaks out: the states are frozen at the last good value.
     assert tree_isfinite(responses.states)
     for name in ("ise", "iae", "itae", "control_effort", "chattering", "peak_control"):
@@ -185,3 +189,26 @@ def test_metrics_from_signals_rejects_signals_of_another_length():
 def test_saturation_refuses_a_negative_bound():
     with pytest.raises(ValueError, match=r"h = -1\.0 is not allowed"):
         pj.saturation(2.0, -1.0)
+
+
+def test_metrics_from_signals_treats_a_non_finite_sample_as_divergence():
+    """Signals of a run that diverged (NaN or inf from some sample on) are reported as a
+    divergence at that sample, as a rollout reports it: the sums stop before it, equal to
+    those of the finite samples alone, and the signal has not settled. It used to return
+    ``diverged = False`` and a finite settling time."""
+    time = np.linspace(0.0, 1.0, 5)
+    finite = np.array([1.0, 0.5, 0.0, 0.0, 0.0])
+    reference = pj.metrics_from_signals(time, finite, time * 0, time * 0)
+    assert not bool(reference.diverged) and float(reference.settling_time) == 0.5
+    for bad in (np.nan, np.inf):
+        for which in range(3):
+            signals = [finite.copy(), np.zeros(5), np.zeros(5)]
+            signals[which][4] = bad
+            metrics = pj.metrics_from_signals(time, *signals)
+            assert bool(metrics.diverged) and float(metrics.divergence_time) == 1.0
+            assert float(metrics.settling_time) == np.inf
+            assert float(metrics.ise) == pytest.approx(float(reference.ise), rel=1e-12)
+        signals = [np.array([1.0, bad, bad, bad, bad]), np.zeros(5), np.zeros(5)]
+        metrics = pj.metrics_from_signals(time, *signals)
+        assert float(metrics.divergence_time) == 0.25 and float(metrics.settling_time) == np.inf
+        assert np.isfinite(float(metrics.ise)) and np.isfinite(float(metrics.itae))

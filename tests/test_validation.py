@@ -19,6 +19,7 @@ from ptsmc_jax._params import (
     save_parameters,
     with_parameters,
 )
+from ptsmc_jax._reproduce import ReproduceConfig
 
 LAW = dict(T=1.0, eta=0.2, alpha=1.0, beta=1.0)
 
@@ -195,6 +196,17 @@ def _untyped(value) -> Any:
     return value
 
 
+def _loop(**parts) -> pj.ClosedLoop:
+    """A closed loop of the paper's arm and PT-NTSMC with no adaptation, ``parts`` replaced."""
+    defaults: dict[str, Any] = dict(
+        plant=pj.SingleJointArm(),
+        controller=pj.ptntsmc(),
+        approximator=pj.ZeroApproximator(),
+        adaptation=pj.GradientAdaptation(rates={}),
+    )
+    return pj.ClosedLoop(**(defaults | parts))
+
+
 def _zero_plant(bound) -> pj.FunctionPlant:
     return pj.FunctionPlant(
         drift_fn=lambda x: 0.0 * x[0],
@@ -321,6 +333,24 @@ def test_grid_rejects_non_finite_box(build, name, shown):
             "r",
             "AbstractReachingLaw",
         ),
+        (lambda: pj.ExactModel(_untyped("x")), "plant", "x", "AbstractPlant"),
+        (lambda: _loop(plant=_untyped("arm")), "plant", "arm", "AbstractPlant"),
+        (
+            lambda: _loop(controller=_untyped("ptntsmc")),
+            "controller",
+            "ptntsmc",
+            "AbstractController",
+        ),
+        (lambda: _loop(approximator=_untyped(None)), "approximator", None, "AbstractApproximator"),
+        (lambda: _loop(adaptation=_untyped({})), "adaptation", {}, "GradientAdaptation"),
+        (lambda: _loop(reference=_untyped(0.0)), "reference", 0.0, "AbstractReference"),
+        (
+            lambda: pj.simulate(_untyped("ptntsmc"), pj.PAPER_INITIAL_STATE),
+            "system",
+            "ptntsmc",
+            "ClosedLoop",
+        ),
+        (lambda: pj.MLPApproximator.create(key=_untyped(None)), "key", None, "Array"),
     ],
 )
 def test_controller_parts_of_the_wrong_type_raise(build, name, value, allowed):
@@ -426,3 +456,74 @@ def test_a_gain_that_is_not_a_real_number_is_named(build, name, value):
     used to fail inside jnp.asarray with no name (or, for a bool, pass as 0/1)."""
     with pytest.raises(ValueError, match=rf"^{_message(name, value)}: {name} must be a real"):
         build()
+
+
+@pytest.mark.parametrize(
+    "build, name, value",
+    [
+        (lambda: pj.paper_example(friction=_untyped("no")), "friction", "no"),
+        (lambda: ReproduceConfig(friction=_untyped(0)), "friction", 0),
+        (lambda: pj.StribeckFriction(printed=_untyped("yes")), "printed", "yes"),
+        (lambda: pj.enn_adaptation(printed_ofc_sign=_untyped(1)), "printed_ofc_sign", 1),
+    ],
+)
+def test_a_flag_that_is_not_a_bool_is_refused(build, name, value):
+    """``paper_example(friction='no')`` used to build the loop with friction (a non-empty
+    string is true)."""
+    with pytest.raises(ValueError, match=rf"^{_message(name, value)}: {name} must be True or"):
+        build()
+
+
+@pytest.mark.parametrize(
+    "approximator, pattern",
+    [
+        (
+            lambda: pj.EmotionalNN.grid((-1, -1, -1), (1, 1, 1), 2),
+            r"delta has shape \(2,\), but the centres have shape \(8, 3\)",
+        ),
+        (
+            lambda: pj.RBFNetwork.grid((-1,), (1,), 3),
+            r"delta has shape \(2,\), but the centres have shape \(3, 1\)",
+        ),
+        (
+            lambda: pj.MLPApproximator.create(in_size=3, key=jax.random.key(0)),
+            r"MLPApproximator does not accept the network input delta of shape \(2,\)",
+        ),
+    ],
+)
+def test_an_approximator_of_another_input_size_is_refused(approximator, pattern):
+    """A 3-D grid used to run, reading delta[2] as delta[1] (JAX clamps the index), and a 1-D
+    grid ignored x2: both silently wrong."""
+    with pytest.raises(ValueError, match=pattern):
+        _loop(approximator=approximator(), adaptation=pj.GradientAdaptation(rates={}))
+    with pytest.raises(ValueError, match=r"delta has shape \(3,\), but the centres have"):
+        pj.gaussian_basis(jnp.zeros(3), jnp.zeros((3, 2)), jnp.ones(3))
+
+
+def test_an_approximator_that_does_not_return_a_scalar_is_refused():
+    class Vector(pj.AbstractApproximator):
+        def __call__(self, delta):
+            return delta
+
+    with pytest.raises(ValueError, match=r"Vector returns fhat of shape \(2,\); it must"):
+        _loop(approximator=Vector())
+
+
+@pytest.mark.parametrize(
+    "build, name, value, allowed",
+    [
+        (lambda: pj.MLPApproximator.create(width=0, key=jax.random.key(0)), "width", 0, ">= 1"),
+        (lambda: pj.MLPApproximator.create(in_size=0, key=jax.random.key(0)), "in_size", 0, ">= 1"),
+        (lambda: pj.MLPApproximator.create(depth=-1, key=jax.random.key(0)), "depth", -1, ">= 0"),
+    ],
+)
+def test_bad_network_sizes_raise(build, name, value, allowed):
+    with pytest.raises(ValueError, match=_message(name, value, allowed)):
+        build()
+
+
+def test_a_function_plant_needs_callables():
+    with pytest.raises(TypeError, match=r"drift_fn = 3 is not allowed: drift_fn must be callable"):
+        pj.FunctionPlant(
+            drift_fn=_untyped(3), gain_fn=lambda x: 1.0, disturbance_fn=lambda t, x: 0.0
+        )
