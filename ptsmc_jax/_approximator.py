@@ -100,8 +100,9 @@ class EmotionalNN(AbstractApproximator):
         """An ENN with centres on a regular grid over the box ``[lower, upper]``.
 
         ``lower`` and ``upper`` are finite corners with ``upper > lower`` elementwise and
-        ``nodes_per_dim`` an int ``>= 1``. ``width`` defaults to the grid spacing, so
-        neighbouring nodes overlap at ``exp(-1)``. The amygdala weights start at
+        ``nodes_per_dim`` an int ``>= 1``. ``width`` defaults to the smallest grid spacing,
+        so neighbouring nodes overlap at ``exp(-1)`` along the most finely spaced axis (and
+        less along the others). The amygdala weights start at
         ``initial_weight`` (finite; a scalar or one value per node), the orbitofrontal weights
         at zero.
         """
