@@ -3,6 +3,7 @@
 Usage: ``python experiments/compile_time.py``
 """
 
+import argparse
 import time
 
 import diffrax
@@ -18,6 +19,9 @@ from ptsmc_jax._simulate import _simulate  # noqa: E402
 
 def main() -> None:
     """Print the trace+lower and the compile time for each controller."""
+    assert __doc__ is not None
+    # no options: --help prints the usage, an unknown argument is refused
+    argparse.ArgumentParser(description=__doc__.splitlines()[0]).parse_args()
     for controller in ("ptntsmc", "fixed_time"):
         system = pt.paper_example(controller, "enn")
         x0 = jnp.asarray(pt.PAPER_INITIAL_STATE)

@@ -8,6 +8,7 @@ markers of ``docs/defaults.md``.
 Usage: ``python experiments/defaults_study.py``
 """
 
+import argparse
 import math
 import re
 from pathlib import Path
@@ -44,6 +45,9 @@ def fmt(value: float) -> str:
 
 def main() -> None:
     """Run every variant and write the table."""
+    assert __doc__ is not None
+    # no options: --help prints the usage, an unknown argument is refused
+    argparse.ArgumentParser(description=__doc__.splitlines()[0]).parse_args()
     rows = [
         "| variant | settling time of e [s] | reaching time of s [s] | ISE | peak abs(u) "
         "| chattering |",

@@ -10,6 +10,7 @@ estimate and the extremes of its weights, widths and centres over time.
 Usage: ``python experiments/enn_long_horizon.py`` (about 20 s).
 """
 
+import argparse
 import sys
 from pathlib import Path
 
@@ -31,6 +32,9 @@ TIMES = (1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 6.4, 10.0)
 
 def main() -> None:
     """Print the divergent states and the two trajectories of the module docstring."""
+    assert __doc__ is not None
+    # no options: --help prints the usage, an unknown argument is refused
+    argparse.ArgumentParser(description=__doc__.splitlines()[0]).parse_args()
     system = pt.paper_example("ptntsmc")
     states = initial_states(2048, 0)
 

@@ -12,6 +12,8 @@ initial state, 2 s at dt = 1e-4): the discontinuous loop, and its smooth surroga
 Usage: ``python experiments/hidden_chattering.py`` (about 10 s).
 """
 
+import argparse
+
 import jax
 
 jax.config.update("jax_enable_x64", True)
@@ -26,6 +28,9 @@ WINDOWS = ((0.0, 0.2), (0.2, 0.5), (0.5, 1.0), (1.0, 1.5), (1.5, 2.0))
 
 def main() -> None:
     """Print the table of the module docstring."""
+    assert __doc__ is not None
+    # no options: --help prints the usage, an unknown argument is refused
+    argparse.ArgumentParser(description=__doc__.splitlines()[0]).parse_args()
     system = pt.paper_example("ptntsmc")
     dt, t1 = 1e-4, 2.0
     hard = pt.simulate(system, pt.PAPER_INITIAL_STATE, t1=t1, dt=dt)

@@ -7,6 +7,7 @@ law, writes ``docs/figures/ofc_sign.png`` and the table between the ``ofc-sign``
 Usage: ``python experiments/ofc_sign.py``
 """
 
+import argparse
 import math
 import re
 from pathlib import Path
@@ -25,6 +26,9 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def main() -> None:
     """Simulate both signs and write the figure and the table."""
+    assert __doc__ is not None
+    # no options: --help prints the usage, an unknown argument is refused
+    argparse.ArgumentParser(description=__doc__.splitlines()[0]).parse_args()
     import matplotlib.pyplot as plt
 
     from ptsmc_jax import plotting

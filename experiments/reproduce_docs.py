@@ -6,6 +6,7 @@ the numbers of its ``summary.json`` between the ``reproduce`` markers of the pag
 Usage: ``python experiments/reproduce_docs.py``
 """
 
+import argparse
 import re
 from pathlib import Path
 
@@ -25,6 +26,9 @@ def fmt(value: float | None) -> str:
 
 def main() -> None:
     """Reproduce and write the table."""
+    assert __doc__ is not None
+    # no options: --help prints the usage, an unknown argument is refused
+    argparse.ArgumentParser(description=__doc__.splitlines()[0]).parse_args()
     summary = reproduce(ROOT / "docs" / "figures" / "paper")
     rows = [
         "| controller | settling time of e [s] | paper [s] | reaching time of s, band 0.01 [s] "

@@ -75,11 +75,23 @@ def _check_arguments(args: argparse.Namespace) -> None:
         if value is not None and not (math.isfinite(value) and value > 0):
             flag = "--" + name.replace("_", "-")
             raise ValueError(f"{flag} {value} is not allowed: it must be a positive number")
-    if args.radius_min is not None and args.radius_max is not None:
-        if not args.radius_min < args.radius_max:
+    if args.radius_min is not None or args.radius_max is not None:
+        from ._samplers import LogRadiusSampler
+
+        # A flag not given stands for the sampler's default, named as such.
+        given = {"min": args.radius_min, "max": args.radius_max}
+        shown = {
+            end: f"--radius-{end} {value}"
+            if value is not None
+            else f"the default radius-{end} {getattr(LogRadiusSampler, f'radius_{end}')}"
+            for end, value in given.items()
+        }
+        low = LogRadiusSampler.radius_min if args.radius_min is None else args.radius_min
+        high = LogRadiusSampler.radius_max if args.radius_max is None else args.radius_max
+        if not low < high:
             raise ValueError(
-                f"--radius-min {args.radius_min} and --radius-max {args.radius_max} are not "
-                "allowed: radius-min must be smaller than radius-max"
+                f"{shown['min']} and {shown['max']} are not allowed: radius-min must be "
+                "smaller than radius-max"
             )
 
 

@@ -18,6 +18,8 @@ from ._validation import check_nonnegative, check_positive, real_array
 
 def abs_power(z: ArrayLike, p: ArrayLike) -> Array:
     """``|z|^p`` for ``p > 0``, with value 0 and zero gradients (in z and p) at ``z = 0``."""
+    if jnp.size(p):  # (an empty exponent, e.g. of an empty batch, has nothing to check)
+        check_positive("p", p)
     z = jnp.asarray(z)
     is_zero = z == 0
     safe = jnp.where(is_zero, jnp.ones_like(z), jnp.abs(z))
@@ -30,7 +32,7 @@ def abs_power(z: ArrayLike, p: ArrayLike) -> Array:
 def signed_power(z: ArrayLike, p: ArrayLike) -> Array:
     """The safe signed power ``sign(z) |z|^p`` (``p > 0``), used by (7), (25), (44), (50)."""
     z = jnp.asarray(z)
-    return jnp.sign(z) * abs_power(z, p)
+    return jnp.sign(z) * abs_power(z, p)  # (abs_power checks p)
 
 
 def saturation(x: ArrayLike, h: ArrayLike) -> Array:
@@ -54,6 +56,8 @@ def saturated_singular_product(
     ``h sign(rate)`` is used and the unsaturated branch is evaluated at a safe input. The test
     ``|c rate| > h |z|^p`` involves only the non-negative power, so it is exact at ``z = 0``.
     """
+    if jnp.size(p):
+        check_nonnegative("p", p)
     z, p, h = jnp.asarray(z), jnp.asarray(p), jnp.asarray(h)
     numerator = jnp.asarray(coefficient) * jnp.asarray(rate)
     # |z|^0 = 1 even at z = 0 (abs_power returns 0 there, which is right only for p > 0).
@@ -67,9 +71,16 @@ def saturated_singular_product(
 
 
 def switching_exponent(magnitude: ArrayLike, exponent: ArrayLike) -> Array:
-    """``(z+1)/2 + ((1-z)/2) sign(|x| - 1)`` of (50)-(51): ``z`` inside ``|x| < 1``, 1 outside."""
-    exponent = jnp.asarray(exponent)
-    return (exponent + 1) / 2 + ((1 - exponent) / 2) * jnp.sign(jnp.asarray(magnitude) - 1)
+    """``(z+1)/2 + ((1-z)/2) sign(|x| - 1)`` of (50)-(51): ``z`` inside ``|x| < 1``, 1 outside.
+
+    Selected rather than computed, so that it is exactly 1 outside (the formula can round to
+    ``1 - 1.1e-16``, which left the fixed-time surface's ``l - 1`` a tiny negative power) and
+    exactly ``z`` inside; ``(z+1)/2`` on ``|x| = 1``, where ``sign`` is 0.
+    """
+    exponent, magnitude = jnp.asarray(exponent), jnp.asarray(magnitude)
+    middle = (exponent + 1) / 2
+    inside = jnp.where(magnitude < 1, exponent, middle)
+    return jnp.where(magnitude > 1, jnp.ones_like(middle), inside)
 
 
 class AbstractSwitching(eqx.Module):

@@ -26,6 +26,7 @@ from ._controller import (
     ptntsmc,
 )
 from ._surface import FixedTimeSurface, LinearSurface, PredefinedTimeSurface
+from ._validation import check_instance
 
 Accessor = Callable[[ClosedLoop], Array]
 
@@ -97,6 +98,8 @@ ADAPTATION_PARAMETERS: dict[str, str] = {
 
 def controller_name(system: ClosedLoop) -> str:
     """The registry name of the system's controller (``"ptntsmc"``, ``"fixed_time"``, ...)."""
+    # Every function of this module that takes a system comes through here.
+    check_instance("system", system, ClosedLoop, hint="e.g. paper_example()")
     surface = getattr(system.controller, "surface", None)
     for kind, name in (
         (PredefinedTimeSurface, "ptntsmc"),
@@ -153,6 +156,7 @@ def with_parameters(system: ClosedLoop, parameters: Mapping[str, ArrayLike]) -> 
     allowed range (checked by the same constructors that build the controller).
     """
     accessors = _accessors(system)
+    check_instance("parameters", parameters, Mapping, hint='e.g. {"K": 30.0}')
     unknown = sorted(set(parameters) - set(accessors))
     if unknown:
         raise ValueError(

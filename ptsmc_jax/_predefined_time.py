@@ -4,7 +4,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike
 
 from ._functions import abs_power, signed_power
-from ._validation import check_exponent, check_positive
+from ._validation import check_exponent, check_positive, real_array
 
 
 def _check(T, eta, alpha, beta) -> None:
@@ -18,6 +18,7 @@ def predefined_time_gain(
     *, T: ArrayLike, eta: ArrayLike, alpha: ArrayLike, beta: ArrayLike
 ) -> Array:
     """``k = pi / (eta T sqrt(alpha beta))``, the gain of Lemma 1 (2)."""
+    _check(T, eta, alpha, beta)
     return jnp.asarray(jnp.pi / (eta * T * jnp.sqrt(alpha * beta)))
 
 
@@ -74,6 +75,7 @@ def predefined_time_settling_time(
     The supremum over all ``z0`` is ``T`` itself, the predefined time.
     """
     _check(T, eta, alpha, beta)
+    real_array("z0")(z0)  # only the check: z0 must be real numbers (inf gives T)
     V0 = 0.5 * jnp.square(jnp.asarray(z0))
     ratio = jnp.sqrt(jnp.asarray(beta) / jnp.asarray(alpha))
     return jnp.asarray(2 * T / jnp.pi) * jnp.arctan(ratio * abs_power(V0, jnp.asarray(eta) / 2))

@@ -16,7 +16,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._validation import check_integer, check_positive
+from ._validation import check_integer, check_interval, check_positive, check_real
 
 Coordinates = Literal["state", "error"]
 
@@ -52,7 +52,12 @@ def uniform_samples(seed: int, indices: np.ndarray) -> np.ndarray:
 
 
 def _check_range(name: str, bounds: tuple[float, float]) -> None:
-    if len(bounds) != 2 or not all(math.isfinite(float(b)) for b in bounds):
+    pair = not isinstance(bounds, str | bytes) and hasattr(bounds, "__len__")
+    if not pair or len(bounds) != 2:
+        raise ValueError(f"{name} = {bounds!r} is not allowed: give two finite numbers A B")
+    for i, bound in enumerate(bounds):
+        check_real(f"{name}[{i}]", bound)
+    if not all(math.isfinite(float(b)) for b in bounds):
         raise ValueError(f"{name} = {bounds!r} is not allowed: give two finite numbers A B")
     if not float(bounds[0]) < float(bounds[1]):
         raise ValueError(f"{name} = {tuple(bounds)!r} is not allowed: it needs A < B")
@@ -71,7 +76,31 @@ class AbstractSampler(eqx.Module):
 
     @abc.abstractmethod
     def sample(self, seed: int, indices: np.ndarray, n: int) -> np.ndarray:
-        """The points of the given indices (of ``n`` in all), shape ``(len(indices), 2)``."""
+        """The points of the given indices (of ``n`` in all), shape ``(len(indices), 2)``.
+
+        ``seed`` is an integer >= 0, ``n`` a size the sampler can draw (`check_size`) and
+        ``indices`` a one-dimensional array of integers in ``[0, n)``; other values raise
+        ``ValueError``.
+        """
+
+    def _check_sample(self, seed: int, indices: np.ndarray, n: int) -> np.ndarray:
+        """Check the arguments of `sample`; return ``indices`` as an array."""
+        check_integer("seed", seed, lower=0)
+        self.check_size(n)
+        try:
+            array = np.asarray(indices)
+        except (TypeError, ValueError):
+            array = None
+        if array is None or array.ndim != 1 or array.dtype.kind not in "iu":
+            shown = repr(indices)
+            shown = shown if len(shown) <= 80 else shown[:77] + "..."
+            raise ValueError(
+                f"indices = {shown} is not allowed: indices must be a one-dimensional "
+                "array of integers, e.g. np.arange(n)"
+            )
+        if array.size:
+            check_interval("indices", array, lower=0, upper=n, lower_open=False)
+        return array
 
     def check_size(self, n: int) -> None:
         """Raise ``ValueError`` if the sampler cannot draw ``n`` points."""
@@ -105,6 +134,7 @@ class BoxSampler(AbstractSampler):
 
     def sample(self, seed: int, indices: np.ndarray, n: int) -> np.ndarray:
         """``lower + (upper - lower) * U`` per axis."""
+        indices = self._check_sample(seed, indices, n)
         u = uniform_samples(seed, indices)
         lower = np.array([self.x1_range[0], self.x2_range[0]], dtype=np.float64)
         upper = np.array([self.x1_range[1], self.x2_range[1]], dtype=np.float64)
@@ -123,16 +153,19 @@ class LogRadiusSampler(AbstractSampler):
     coordinates: ClassVar[Coordinates] = "error"
 
     def __check_init__(self):
-        check_positive("radius-min", self.radius_min)
-        check_positive("radius-max", self.radius_max)
+        check_real("radius_min", self.radius_min)
+        check_real("radius_max", self.radius_max)
+        check_positive("radius_min", self.radius_min)
+        check_positive("radius_max", self.radius_max)
         if not float(self.radius_min) < float(self.radius_max):
             raise ValueError(
-                f"radius-min = {self.radius_min!r} and radius-max = {self.radius_max!r} are "
-                "not allowed: radius-min must be smaller than radius-max"
+                f"radius_min = {self.radius_min!r} and radius_max = {self.radius_max!r} are "
+                "not allowed: radius_min must be smaller than radius_max"
             )
 
     def sample(self, seed: int, indices: np.ndarray, n: int) -> np.ndarray:
         """``r = radius_min (radius_max / radius_min)^U1``, ``theta = 2 pi U2``."""
+        indices = self._check_sample(seed, indices, n)
         u = uniform_samples(seed, indices)
         log_min, log_max = math.log(self.radius_min), math.log(self.radius_max)
         radius = np.exp(log_min + (log_max - log_min) * u[:, 0])
@@ -165,9 +198,8 @@ class GridSampler(AbstractSampler):
 
     def sample(self, seed: int, indices: np.ndarray, n: int) -> np.ndarray:
         """Point ``i`` is ``(x1[i // m], x2[i % m])`` of two ``linspace`` axes."""
-        self.check_size(n)
+        indices = np.asarray(self._check_sample(seed, indices, n), dtype=np.int64)
         side = math.isqrt(n)
-        indices = np.asarray(indices, dtype=np.int64)
         axis = lambda bounds, j: (
             bounds[0] + (bounds[1] - bounds[0]) * j / (side - 1) if side > 1 else bounds[0]
         )
@@ -216,8 +248,14 @@ def make_sampler(
         )
     if name == "log-radius":
         radii = {"radius_min": radius_min, "radius_max": radius_max}
+        for key, value in radii.items():
+            if value is not None:
+                check_real(key, value)
         return LogRadiusSampler(**{k: float(v) for k, v in radii.items() if v is not None})
     ranges = {"x1_range": x1_range, "x2_range": x2_range}
+    for key, value in ranges.items():
+        if value is not None:
+            _check_range(key, value)
     options = {k: (float(v[0]), float(v[1])) for k, v in ranges.items() if v is not None}
     return BoxSampler(**options) if name == "box" else GridSampler(**options)
 

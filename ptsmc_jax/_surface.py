@@ -106,10 +106,11 @@ class FixedTimeSurface(AbstractSurface):
         """``(sat(xi1 l1 |e|^(l1-1) e'), xi2 l2 |e|^(l2-1) e')`` of (51)."""
         l1, l2 = self._exponents(e)
         singular = saturated_singular_product(self.xi1 * l1, edot, e, 1 - l1, h)
-        regular = self.xi2 * l2 * abs_power(e, l2 - 1) * edot
-        # l2 - 1 = 0 outside the unit ball, where |e|^0 = 1 (abs_power is for positive powers).
-        regular = jnp.where(l2 == 1, self.xi2 * edot, regular)
-        return SurfaceRate(singular=singular, regular=regular)
+        # |e|^(l2 - 1) with l2 - 1 = 0 (exactly) outside the unit ball, where |e|^0 = 1:
+        # abs_power is for positive powers, so it is given a safe one there.
+        outside = l2 == 1
+        power = jnp.where(outside, 1.0, abs_power(e, jnp.where(outside, 1.0, l2 - 1)))
+        return SurfaceRate(singular=singular, regular=self.xi2 * l2 * power * edot)
 
 
 class LinearSurface(AbstractSurface):

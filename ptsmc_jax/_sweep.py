@@ -132,7 +132,8 @@ class SweepResult:
 
 
 def _rollout_metrics(system: ClosedLoop, x0: jax.Array, options: "_Options") -> dict:
-    """The metrics of one closed-loop rollout: `simulate`'s rollout with ``save_every=None``."""
+    """The metrics of one closed-loop rollout: `simulate`'s rollout with ``save_every=None``
+    (a diverged state has not settled: its settling and reaching times are ``inf``)."""
     rollout = system.rollout(
         x0,
         t0=options.t0,
@@ -145,12 +146,9 @@ def _rollout_metrics(system: ClosedLoop, x0: jax.Array, options: "_Options") -> 
         state_bound=options.state_bound,
     )
     metrics = rollout.metrics
-    diverged = rollout.result != RolloutResult.successful
-    never = jnp.asarray(jnp.inf, metrics.settling_time.dtype)
     return {
-        # A state that diverged has not settled, whatever its error did before.
-        "settling_time": jnp.where(diverged, never, metrics.settling_time),
-        "reaching_time": jnp.where(diverged, never, metrics.reaching_time),
+        "settling_time": metrics.settling_time,
+        "reaching_time": metrics.reaching_time,
         "ise": metrics.ise,
         "peak_u": metrics.peak_control,
         "chattering": metrics.chattering,
@@ -486,7 +484,7 @@ def sweep(
             raise ValueError(
                 f"workers = {workers!r} is not allowed with {jax.process_count()} JAX processes"
             )
-    devices = list(jax.devices() if devices is None else devices)
+    devices = list(jax.devices()) if devices is None else _check_devices(devices)
     options = _Options(
         t0=float(t0),
         t1=float(t1),
@@ -650,6 +648,27 @@ def sweep(
     if out is not None and is_writer:
         save_sweep(out, result)
     return result
+
+
+def _check_devices(devices: Any) -> list[Any]:
+    """``devices`` as a list; raise for what is not a non-empty list of distinct devices."""
+    hint = "e.g. jax.devices() or jax.devices()[:2]"
+    if isinstance(devices, str | bytes | jax.Device) or not hasattr(devices, "__iter__"):
+        check_instance("devices", devices, (list, tuple), hint=hint)
+    listed = list(devices)
+    if not listed:
+        raise ValueError(
+            f"devices = {devices!r} is not allowed: devices must hold at least one jax.Device "
+            f"({hint}), or be None for all devices"
+        )
+    for i, device in enumerate(listed):
+        check_instance(f"devices[{i}]", device, jax.Device, hint=hint)
+    if len(set(listed)) != len(listed):
+        # One chunk per device at a time: a device given twice would get two chunks at once.
+        raise ValueError(
+            f"devices = {listed!r} is not allowed: devices must be distinct (each given once)"
+        )
+    return listed
 
 
 def _agree_on_finished(finished: dict, num_chunks: int) -> dict:

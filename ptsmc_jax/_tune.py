@@ -53,6 +53,7 @@ from ._params import (
 )
 from ._persistence import atomic_write, system_fingerprint
 from ._validation import (
+    check_callable,
     check_instance,
     check_integer,
     check_interval,
@@ -420,7 +421,8 @@ class TrajectoryEvaluation(eqx.Module):
 
     def summary(self) -> dict[str, Any]:
         """Batch statistics as plain floats: mean loss and terms, settling-time statistics
-        (``inf`` when a trajectory never settles: counted in ``unsettled``), divergences."""
+        (``inf`` when a trajectory never settles or diverged: counted in ``unsettled``),
+        divergences."""
         settling = np.asarray(self.metrics.settling_time, dtype=float)
         settled = settling[np.isfinite(settling)]
         loss = np.asarray(self.loss, dtype=float)
@@ -860,7 +862,10 @@ class TuneConfig:
                 )
             bounds = {}
             for name, bound in self.lower_bounds.items():
+                # what resolve_lower_bounds allows: finite, >= 0, of a positive gain
                 check_real(f"lower bound of {name}", bound)
+                check_nonnegative(f"lower bound of {name}", bound)
+                parameter_constraint(str(name), float(bound))
                 bounds[str(name)] = float(bound)
             object.__setattr__(self, "lower_bounds", bounds)
         box_error = ValueError(
@@ -1136,7 +1141,10 @@ def tune(
     one CPU of this process and given an equal share of the batch (`CpuWorkers`); ``None``
     computes it in this process. XLA:CPU gains nothing from a second core on this loop's
     small kernels, separate processes do (docs/tuning.md, "Several CPUs"). Each state's
-    result depends on that state alone, so the result is the same for any number of workers.
+    result depends on that state and on the shape of the chunk it is computed in, so with a
+    fixed ``TuneConfig.chunk_size`` the result is the same bit for bit for any number of
+    workers, none included; by default the chunk is each worker's share of the batch, and
+    the worker count changes the last bits.
     Raises ``ValueError`` for bad input (unknown or predefined names, invalid initial gains,
     bad configuration).
     """
@@ -1144,6 +1152,17 @@ def tune(
     if isinstance(config, Mapping):
         config = TuneConfig.from_dict(config)
     check_instance("config", config, TuneConfig, hint="or a mapping of its fields")
+    if optimizer is not None:
+        check_instance(
+            "optimizer",
+            optimizer,
+            optax.GradientTransformation,
+            hint="e.g. optax.adam(0.05); an alias by name goes in TuneConfig.optimizer",
+        )
+    if epsilon_schedule is not None:
+        check_callable("epsilon_schedule", epsilon_schedule)
+    if callback is not None:
+        check_callable("callback", callback)
     if workers is not None:
         check_workers(workers)
     if isinstance(system, str):

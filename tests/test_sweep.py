@@ -87,7 +87,7 @@ def test_samplers_are_deterministic_and_independent_of_chunking():
     np.testing.assert_array_equal(grid[-1], [1, 2])
     with pytest.raises(ValueError, match="perfect square"):
         pj.GridSampler().check_size(10)
-    with pytest.raises(ValueError, match="radius-min must be smaller"):
+    with pytest.raises(ValueError, match="radius_min must be smaller"):
         pj.LogRadiusSampler(radius_min=1.0, radius_max=1.0)
     with pytest.raises(ValueError, match="cannot be used with the box sampler"):
         make_sampler("box", radius_min=1.0)
@@ -391,6 +391,10 @@ def test_finite_time_controller_sliding_dynamics():
         (
             ["--n", "4", "--sampler", "log-radius", "--radius-min", "1", "--radius-max", "1"],
             "radius-min must be smaller than radius-max",
+        ),
+        (
+            ["--n", "4", "--sampler", "log-radius", "--radius-min", "2000"],
+            "--radius-min 2000.0 and the default radius-max 1000.0 are not allowed",
         ),
         (["--n", "4", "--controller", "pid"], "invalid choice: 'pid'"),
         (["--n", "4", "--params", "/nonexistent/params.json"], "cannot be read"),

@@ -2,6 +2,7 @@
 named parameters round-trip through params.json."""
 
 import json
+import math
 import re
 from typing import Any
 
@@ -12,6 +13,7 @@ import numpy as np
 import pytest
 
 import ptsmc_jax as pj
+from ptsmc_jax._functions import switching_exponent
 from ptsmc_jax._params import (
     get_parameters,
     load_parameters,
@@ -20,6 +22,7 @@ from ptsmc_jax._params import (
     with_parameters,
 )
 from ptsmc_jax._reproduce import ReproduceConfig
+from ptsmc_jax._samplers import make_sampler
 
 LAW = dict(T=1.0, eta=0.2, alpha=1.0, beta=1.0)
 
@@ -527,3 +530,274 @@ def test_a_function_plant_needs_callables():
         pj.FunctionPlant(
             drift_fn=_untyped(3), gain_fn=lambda x: 1.0, disturbance_fn=lambda t, x: 0.0
         )
+
+
+SHORT: dict[str, Any] = dict(n=2, chunk_size=2, t1=0.02, dt=1e-3, progress=False)
+
+
+# Found by an API audit (session 5): sweep devices, samplers, TuneConfig/tune, the parameter
+# table, exponents of the power functions, the predefined-time functions.
+
+# ------------------------------------------------------------------------------ devices
+
+
+@pytest.mark.parametrize(
+    ("devices", "error", "message"),
+    [
+        ([], ValueError, r"devices = \[\] is not allowed: devices must hold at least one"),
+        (["cpu"], TypeError, r"devices\[0\] = 'cpu' is not allowed: .*instance of Device"),
+        ("cpu", TypeError, r"devices = 'cpu' is not allowed: .*list or tuple"),
+        (3, TypeError, r"devices = 3 is not allowed"),
+    ],
+)
+def test_sweep_refuses_bad_devices(system, devices, error, message):
+    with pytest.raises(error, match=message):
+        pj.sweep(system, devices=devices, **SHORT)
+
+
+def test_sweep_refuses_a_single_device_not_in_a_list(system):
+    with pytest.raises(TypeError, match=r"devices = .* is not allowed"):
+        pj.sweep(system, devices=jax.devices()[0], **SHORT)
+
+
+def test_sweep_refuses_a_device_given_twice(system):
+    # (it used to give the second chunk's metrics to both chunks)
+    device = jax.devices()[0]
+    with pytest.raises(ValueError, match="devices must be distinct"):
+        pj.sweep(system, devices=[device, device], n=4, chunk_size=2, t1=0.02, progress=False)
+
+
+def test_sweep_accepts_a_device_list_and_a_tuple(system):
+    listed = pj.sweep(system, devices=jax.devices()[:1], **SHORT)
+    tupled = pj.sweep(system, devices=tuple(jax.devices()[:1]), **SHORT)
+    default = pj.sweep(system, **SHORT)
+    np.testing.assert_array_equal(listed.ise, default.ise)
+    np.testing.assert_array_equal(tupled.ise, default.ise)
+
+
+# ------------------------------------------------------------------------------ samplers
+
+SAMPLERS = [pj.BoxSampler(), pj.LogRadiusSampler(), pj.GridSampler()]
+
+
+@pytest.mark.parametrize("sampler", SAMPLERS, ids=lambda s: s.name())
+@pytest.mark.parametrize(
+    ("seed", "indices", "n", "message"),
+    [
+        (0, [4, 7], 4, r"indices = \[4\. 7\.\] is not allowed: indices must lie in \[0, 4\)"),
+        (0, [-1], 4, r"indices = \[-1\.\] is not allowed: indices must lie in \[0, 4\)"),
+        (0, [0, 1], -4, r"n = -4 is not allowed: n must be >= 1"),
+        (0, [0, 1], 0, r"n = 0 is not allowed: n must be >= 1"),
+        (0, [0, 1], 4.0, r"n = 4.0 is not allowed: n must be an integer"),
+        (-1, [0, 1], 4, r"seed = -1 is not allowed: seed must be >= 0"),
+        ("a", [0, 1], 4, r"seed = 'a' is not allowed: seed must be an integer"),
+        (1.5, [0, 1], 4, r"seed = 1.5 is not allowed: seed must be an integer"),
+        (0, [0.0, 1.0], 4, r"indices = \[0.0, 1.0\] is not allowed: .*array of integers"),
+        (0, [[0, 1]], 4, r"indices = \[\[0, 1\]\] is not allowed: indices must be a one-dim"),
+        (0, 2, 4, r"indices = 2 is not allowed: indices must be a one-dimensional"),
+        (0, "ab", 4, r"indices = 'ab' is not allowed"),
+    ],
+)
+def test_sample_checks_its_arguments(sampler, seed, indices, n, message):
+    with pytest.raises(ValueError, match=message):
+        sampler.sample(seed, indices, n)
+
+
+@pytest.mark.parametrize("sampler", SAMPLERS, ids=lambda s: s.name())
+def test_sample_accepts_what_sweep_passes(sampler):
+    points = sampler.sample(3, np.arange(2, 4), 4)
+    assert points.shape == (2, 2) and np.all(np.isfinite(points))
+    np.testing.assert_array_equal(points, sampler.sample(np.int64(3), [2, 3], np.int64(4)))
+    np.testing.assert_array_equal(points, sampler.sample(3, np.arange(4), 4)[2:])
+    assert sampler.sample(0, np.arange(0), 4).shape == (0, 2)
+
+
+def test_grid_sample_stays_in_the_box():
+    grid = pj.GridSampler(x1_range=(0.0, 1.0), x2_range=(0.0, 2.0))
+    with pytest.raises(ValueError, match=r"indices = \[4\. 7\.\] is not allowed"):
+        grid.sample(0, _untyped([4, 7]), 4)
+    with pytest.raises(ValueError, match="perfect square"):
+        grid.sample(0, _untyped([0]), 5)
+
+
+@pytest.mark.parametrize("cls", [pj.BoxSampler, pj.GridSampler])
+@pytest.mark.parametrize(
+    ("value", "message"),
+    [
+        ("ab", r"x1_range = 'ab' is not allowed"),
+        (3.0, r"x1_range = 3.0 is not allowed"),
+        (("a", 1.0), r"x1_range\[0\] = 'a' is not allowed: x1_range\[0\] must be a real number"),
+        ((0.0, None), r"x1_range\[1\] = None is not allowed"),
+        ((0.0, math.inf), r"x1_range = \(0.0, inf\) is not allowed"),
+        ((1.0, 0.0), r"x1_range = \(1.0, 0.0\) is not allowed: it needs A < B"),
+    ],
+)
+def test_box_and_grid_ranges_name_the_parameter(cls, value, message):
+    with pytest.raises(ValueError, match=message):
+        cls(x1_range=value)
+
+
+def test_make_sampler_names_the_parameter():
+    with pytest.raises(ValueError, match=r"x2_range = 'ab' is not allowed"):
+        make_sampler("box", x2_range="ab")  # pyright: ignore[reportArgumentType]
+    with pytest.raises(ValueError, match=r"radius_min = 'a' is not allowed"):
+        make_sampler("log-radius", radius_min="a")  # pyright: ignore[reportArgumentType]
+    assert make_sampler("grid", x1_range=(0, 1)) == pj.GridSampler(x1_range=(0.0, 1.0))
+
+
+def test_log_radius_messages_use_the_python_names():
+    with pytest.raises(ValueError, match="radius_min must be smaller than radius_max"):
+        pj.LogRadiusSampler(radius_min=1.0, radius_max=1.0)
+    with pytest.raises(ValueError, match=r"radius_min = -1.0 is not allowed: radius_min must"):
+        pj.LogRadiusSampler(radius_min=-1.0)
+    with pytest.raises(ValueError, match=r"radius_max = 'a' is not allowed: radius_max must"):
+        pj.LogRadiusSampler(radius_max="a")  # pyright: ignore[reportArgumentType]
+    with pytest.raises(ValueError, match=r"radius_min = \[0.001, 0.01\] is not allowed"):
+        pj.LogRadiusSampler(radius_min=[1e-3, 1e-2])  # pyright: ignore[reportArgumentType]
+
+
+# ---------------------------------------------------------------------------------- tune
+
+
+@pytest.mark.parametrize(
+    ("bounds", "message"),
+    [
+        ({"K": -1.0}, r"lower bound of K = -1.0 is not allowed: .* must lie in \[0, inf\)"),
+        ({"K": float("nan")}, r"lower bound of K = nan is not allowed"),
+        ({"K": math.inf}, r"lower bound of K = inf is not allowed"),
+        ({"K": "a"}, r"lower bound of K = 'a' is not allowed"),
+        ({"eta1": 0.1}, r"lower bound for 'eta1' is not allowed: eta1 lies in"),
+    ],
+)
+def test_tune_config_checks_lower_bounds(bounds, message):
+    with pytest.raises(ValueError, match=message):
+        pj.TuneConfig(lower_bounds=bounds)
+
+
+def test_tune_config_keeps_valid_lower_bounds():
+    assert pj.TuneConfig(lower_bounds={"K": 22}).lower_bounds == {"K": 22.0}
+    assert pj.TuneConfig(lower_bounds={"K": 0}).lower_bounds == {"K": 0.0}
+    assert pj.TuneConfig(lower_bounds={}).lower_bounds == {}
+
+
+TINY = pj.TuneConfig(steps=0, batch_size=1, heldout_size=1, t1=0.01, dt=1e-3)
+
+
+@pytest.mark.parametrize(
+    ("keyword", "value", "message"),
+    [
+        ("callback", 3, r"callback = 3 is not allowed: callback must be callable"),
+        ("epsilon_schedule", 0.05, r"epsilon_schedule = 0.05 is not allowed: .* callable"),
+        ("optimizer", "adam", r"optimizer = 'adam' is not allowed: .*GradientTransformation"),
+        ("optimizer", 3, r"optimizer = 3 is not allowed"),
+    ],
+)
+def test_tune_checks_its_functions_up_front(monkeypatch, keyword, value, message):
+    # Refused before any rollout: paper_example is never built.
+    monkeypatch.setattr(pj._tune, "paper_example", None)  # pyright: ignore[reportAttributeAccessIssue]
+    with pytest.raises(TypeError, match=message):
+        pj.tune("ptntsmc", config=TINY, **{keyword: value})
+
+
+# ------------------------------------------------------------------------ parameter table
+
+
+@pytest.mark.parametrize(
+    "call",
+    [
+        lambda: pj.with_parameters("x", {"K": 1.0}),  # pyright: ignore[reportArgumentType]
+        lambda: pj.get_parameters(3),  # pyright: ignore[reportArgumentType]
+        lambda: pj.switching_gain_name(3),  # pyright: ignore[reportArgumentType]
+        lambda: pj.parameter_names(None),  # pyright: ignore[reportArgumentType]
+    ],
+)
+def test_params_functions_check_the_system(call):
+    with pytest.raises(TypeError, match=r"system = .* is not allowed: system must be an instance"):
+        call()
+
+
+def test_with_parameters_checks_the_mapping(system):
+    with pytest.raises(TypeError, match=r"parameters = 3 is not allowed: .*Mapping"):
+        pj.with_parameters(system, 3)  # pyright: ignore[reportArgumentType]
+    assert pj.with_parameters(system, {}) is system
+    assert float(pj.get_parameters(pj.with_parameters(system, {"K": 40.0}))["K"]) == 40.0
+
+
+# --------------------------------------------------------------------------------- powers
+
+
+def test_power_exponents_are_checked():
+    with pytest.raises(ValueError, match=r"p = -1.0 is not allowed: p must lie in \(0, inf\)"):
+        pj.signed_power(2.0, -1.0)
+    with pytest.raises(ValueError, match=r"p = 0.0 is not allowed"):
+        pj.signed_power(2.0, 0.0)
+    with pytest.raises(ValueError, match=r"p = -1.0 is not allowed: p must lie in \[0, inf\)"):
+        pj.saturated_singular_product(1.0, 1.0, 0.5, -1.0, 10.0)
+    with pytest.raises(ValueError, match=r"p = 'a' is not allowed"):
+        pj.signed_power(2.0, "a")  # pyright: ignore[reportArgumentType]
+    # valid exponents: unchanged, and p = 0 is allowed where the docstring says p >= 0
+    assert float(pj.signed_power(-4.0, 0.5)) == -2.0
+    assert float(pj.saturated_singular_product(1.0, 1.0, 0.5, 0.0, 10.0)) == 1.0
+    assert pj.signed_power(jnp.zeros((0,)), jnp.zeros((0,))).shape == (0,)
+
+
+def test_traced_exponents_pass_through():
+    value = jax.jit(pj.signed_power)(2.0, -1.0)  # a traced p is not checked
+    assert float(value) == 0.5
+    grad = jax.grad(lambda p: pj.signed_power(2.0, p))(0.5)
+    assert math.isfinite(float(grad))
+
+
+def test_fixed_time_controller_evaluates_eagerly_outside_the_unit_ball():
+    # Its exponents switch to exactly 1 outside the unit ball (they used to round to
+    # 1 - 1.1e-16 for some z), and |e|^(l2 - 1) is then 1 without a zero power.
+    for z in np.linspace(1.01, 2.5, 150):
+        exponent = switching_exponent(jnp.asarray([0.5, 1.0, 2.0]), z)
+        assert exponent.tolist() == [z, (z + 1) / 2, 1.0]
+    with pytest.raises(ValueError, match=r"p = 0.0 is not allowed: p must lie in \(0, inf\)"):
+        pj.abs_power(2.0, 0.0)
+    surface = pj.FixedTimeSurface()
+    rate = surface.rate_terms(jnp.asarray(2.0), jnp.asarray(1.0), jnp.asarray(10.0))
+    assert math.isfinite(float(rate.regular)) and math.isfinite(float(rate.singular))
+    assert math.isfinite(float(surface(jnp.asarray(-3.0), jnp.asarray(1.0))))
+
+
+# ----------------------------------------------------------------------- predefined time
+
+
+@pytest.mark.parametrize(
+    ("keywords", "message"),
+    [
+        (dict(T=0.0), r"T = 0.0 is not allowed: T must lie in \(0, inf\)"),
+        (dict(beta=-1.0), r"beta = -1.0 is not allowed"),
+        (dict(eta=1.0), r"eta = 1.0 is not allowed: eta must lie in \(0, 1\)"),
+        (dict(alpha="a"), r"alpha = 'a' is not allowed"),
+    ],
+)
+def test_predefined_time_gain_checks_like_its_siblings(keywords, message):
+    arguments = dict(T=1.0, eta=0.5, alpha=1.0, beta=1.0) | keywords
+    with pytest.raises(ValueError, match=message):
+        pj.predefined_time_gain(**arguments)
+    with pytest.raises(ValueError, match=message):
+        pj.predefined_time_law(0.3, **arguments)
+
+
+def test_predefined_time_gain_valid_and_traced():
+    gain = pj.predefined_time_gain(T=1.0, eta=0.5, alpha=1.0, beta=1.0)
+    assert float(gain) == math.pi / 0.5
+    traced = jax.jit(lambda T: pj.predefined_time_gain(T=T, eta=0.5, alpha=1.0, beta=1.0))
+    assert float(traced(2.0)) == math.pi
+
+
+def test_predefined_time_settling_time_names_z0():
+    law = dict(T=1.0, eta=0.5, alpha=1.0, beta=1.0)
+    with pytest.raises(ValueError, match=r"z0 = 'a' is not allowed: z0 must be a real number"):
+        pj.predefined_time_settling_time("a", **law)  # pyright: ignore[reportArgumentType]
+    with pytest.raises(ValueError, match=r"z0 = None is not allowed"):
+        pj.predefined_time_settling_time(None, **law)  # pyright: ignore[reportArgumentType]
+    assert float(pj.predefined_time_settling_time(math.inf, **law)) == 1.0
+    z0 = np.array([0.0, 0.1, 10.0])
+    np.testing.assert_array_equal(
+        pj.predefined_time_settling_time(z0, **law),
+        jax.jit(lambda z: pj.predefined_time_settling_time(z, **law))(z0),
+    )
