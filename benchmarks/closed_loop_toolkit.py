@@ -1,10 +1,11 @@
 """The benchmark's closed loop with ptsmc_jax: `integrate` over the toolkit's `ClosedLoop`, vmapped.
 
-This is the rollout ``ptsmc_jax.sweep`` runs on each chunk (``_sweep._rollout_metrics``) and
-``ptsmc_jax.simulate`` runs for one state: ``integrate(system.vector_field, system.observe,
-system.initial_state(x0), ...)`` with ``save_every=None`` (metrics online, memory independent
-of the horizon), ``monitor=system.monitored`` (the divergence check on the plant state),
-``diffrax.Euler`` by default and the library's default tolerances and state bound,
+This is the rollout ``ptsmc_jax.sweep`` runs on each chunk (``_sweep._rollout_metrics``;
+``ptsmc_jax.simulate`` runs it for one state with ``unroll=1``): ``integrate(
+system.vector_field, system.observe, system.initial_state(x0), ...)`` with ``save_every=None``
+(metrics online, memory independent of the horizon), ``monitor=system.monitored`` (the
+divergence check on the plant state), ``diffrax.Euler`` by default, two steps per loop
+iteration (``unroll=2``, as ``sweep``) and the library's default tolerances and state bound,
 ``jax.vmap``-ed over the initial states and ``jax.jit``-ed with the gains as arguments (not
 constants), as ``sweep`` compiles it. Call `enable_x64` (or set ``JAX_ENABLE_X64``) before
 building the system for float64.
@@ -34,12 +35,18 @@ def paper_system():
 
 
 def batched_rollout(
-    system, t1: float, dt: float, solver: diffrax.AbstractSolver | None = None, monitor="plant"
+    system,
+    t1: float,
+    dt: float,
+    solver: diffrax.AbstractSolver | None = None,
+    monitor="plant",
+    unroll: int = 2,
 ) -> tuple[Callable, object]:
     """``(gains, x0 (n, 2)) -> (final plant state, settling, reaching, diverged)``, and the gains.
 
     ``monitor="plant"`` checks divergence as ``sweep`` does (``system.monitored``); ``"all"``
     checks every leaf of the state (``integrate``'s default, for the profile's comparison).
+    ``unroll`` is ``integrate``'s (2, as ``sweep`` runs it).
     """
     from ptsmc_jax import RolloutResult, integrate
 
@@ -59,6 +66,7 @@ def batched_rollout(
             sliding_tolerance=None,
             state_bound=1e8,
             monitor={"plant": closed_loop.monitored, "all": None}[monitor],
+            unroll=unroll,
         )
         metrics = rollout.metrics
         diverged = rollout.result != RolloutResult.successful
@@ -74,10 +82,19 @@ def batched_rollout(
 class CompiledRollout:
     """A rollout compiled ahead of time for one batch shape, with its compile time measured."""
 
-    def __init__(self, system, x0: np.ndarray, t1: float, dt: float, solver=None, monitor="plant"):
+    def __init__(
+        self,
+        system,
+        x0: np.ndarray,
+        t1: float,
+        dt: float,
+        solver=None,
+        monitor="plant",
+        unroll: int = 2,
+    ):
         dtype = jnp.result_type(float)
         self.x0 = jnp.asarray(x0, dtype=dtype)
-        function, self.gains = batched_rollout(system, t1, dt, solver, monitor)
+        function, self.gains = batched_rollout(system, t1, dt, solver, monitor, unroll)
         start = time.perf_counter()
         self.lowered = function.lower(self.gains, self.x0)
         self.trace_seconds = time.perf_counter() - start

@@ -1,6 +1,6 @@
 """Where the ptsmc_jax rollout spends its time on CPU.
 
-Four reports on the batched rollout of bench_rollout (``jax.vmap`` of `ptsmc_jax.integrate`
+Five reports on the batched rollout of bench_rollout (``jax.vmap`` of `ptsmc_jax.integrate`
 over ``paper_example("ptntsmc", "enn")``, called as ``ptsmc_jax.sweep`` calls it):
 
 1. ``hlo``: the optimised HLO of the compiled rollout: the kernels (fusions, custom calls)
@@ -10,7 +10,9 @@ over ``paper_example("ptntsmc", "enn")``, called as ``ptsmc_jax.sweep`` calls it
 3. ``monitor``: ``integrate``'s divergence check on the plant state (``monitor=
    system.monitored``, what ``sweep`` and ``simulate`` pass) against the check on every leaf
    (``monitor=None``), timed side by side.
-4. ``solvers``: Euler, diffrax's ``Bosh3`` and the same tableau with its stages written out
+4. ``unroll``: two steps per iteration of the time loop (``unroll=2`` of `integrate`, what
+   ``sweep`` runs) against one, timed side by side.
+5. ``solvers``: Euler, diffrax's ``Bosh3`` and the same tableau with its stages written out
    (`unrolled_erk`), timed side by side.
 
 Run from the repository root, e.g. ``python benchmarks/profile_rollout.py --n 2048
@@ -51,15 +53,17 @@ def _while_body(hlo: str) -> str:
     return best
 
 
-def hlo_report(hlo: str) -> str:
-    """Kernels per step and transcendental operations (with shapes) of the compiled rollout."""
+def hlo_report(hlo: str, unroll: int = 1) -> str:
+    """Kernels per loop iteration (``unroll`` steps) and transcendental operations (with
+    shapes) of the compiled rollout."""
     body = _while_body(hlo)
     kernels = re.findall(r"= [^=]*? fusion\(.*?kind=(\w+)", body)
     custom = re.findall(r'"kind":"(__\w+)"', body)
+    copies = re.findall(r"= (\w+\[[\d,]*\])[^ ]* copy\(", body)
     lines = [
-        f"kernels per step (fusions in the while body): {len(kernels)} "
+        f"kernels per iteration of {unroll} step(s) (fusions in the while body): {len(kernels)} "
         f"({dict(collections.Counter(kernels))}; library fusions "
-        f"{dict(collections.Counter(custom))})"
+        f"{dict(collections.Counter(custom))}); copies: {dict(collections.Counter(copies))}"
     ]
     ops = collections.Counter()
     for op in TRANSCENDENTAL:
@@ -73,8 +77,9 @@ def hlo_report(hlo: str) -> str:
 # --------------------------------------------------------------------------------- trace
 
 
-def trace_report(rollout: CompiledRollout, steps: int, top: int = 25) -> str:
-    """Per-kernel median time per step from a ``jax.profiler`` trace of one run."""
+def trace_report(rollout: CompiledRollout, steps: int, unroll: int = 1, top: int = 25) -> str:
+    """Per-kernel median time per step from a ``jax.profiler`` trace of one run (a kernel of
+    the loop body runs once per iteration of ``unroll`` steps)."""
     import jax
     from jax._src.lib import _profile_data  # pyright: ignore[reportAttributeAccessIssue]
 
@@ -94,7 +99,7 @@ def trace_report(rollout: CompiledRollout, steps: int, top: int = 25) -> str:
     per_step = {
         name: statistics.median(values) * len(values) / steps
         for name, values in durations.items()
-        if len(values) >= steps
+        if len(values) >= steps // unroll
     }
     total = sum(per_step.values())
     lines = [f"kernel time per step (median-based): {total / 1e3:.1f} us, by kernel:"]
@@ -112,13 +117,20 @@ MONITORS = {
 }
 
 
-def monitor_report(x0, t1, dt, repeats: int) -> str:
-    """The rollout with ``integrate``'s divergence check on the plant state and on every leaf,
-    timed side by side in interleaved rounds (best of ``repeats``), with the settling gap."""
+UNROLLS = {
+    "2": "two steps per iteration of the time loop (integrate's unroll=2), as sweep runs it",
+    "1": "one step per iteration (integrate's default)",
+}
+
+
+def _side_by_side(x0, t1, dt, repeats: int, variants: dict, label: str) -> str:
+    """Rollouts compiled with each ``variants`` entry ``name: (CompiledRollout keywords,
+    description)``, timed side by side in interleaved rounds (best of ``repeats``), with the
+    time and the settling-time gap relative to the first."""
     steps = round(t1 / dt)
     compiled = {}
-    for name in MONITORS:
-        rollout = CompiledRollout(paper_system(), x0, t1, dt, monitor=name)
+    for name, (keywords, _) in variants.items():
+        rollout = CompiledRollout(paper_system(), x0, t1, dt, **keywords)
         compiled[name] = (rollout, rollout())
     best = dict.fromkeys(compiled, float("inf"))
     for _ in range(repeats):
@@ -126,16 +138,31 @@ def monitor_report(x0, t1, dt, repeats: int) -> str:
             start = time.perf_counter()
             rollout()
             best[name] = min(best[name], time.perf_counter() - start)
-    reference = compiled["plant"][1]
-    lines = ["monitor  M steps/s  time / plant  max |d settling|  description"]
+    first = next(iter(compiled))
+    reference = compiled[first][1]
+    lines = [f"{label:8s} M steps/s  time / {first:5s}  max |d settling|  description"]
     for name, (_, result) in compiled.items():
         speed = len(x0) * steps / best[name]
         gap = np.nanmax(np.abs(np.nan_to_num(result.settling_time - reference.settling_time)))
         lines.append(
-            f"{name:7s} {speed / 1e6:10.3f} {best[name] / best['plant']:13.2f} "
-            f"{gap:16.1e}  {MONITORS[name]}"
+            f"{name:8s} {speed / 1e6:9.3f} {best[name] / best[first]:13.2f} "
+            f"{gap:16.1e}  {variants[name][1]}"
         )
     return "\n".join(lines)
+
+
+def monitor_report(x0, t1, dt, repeats: int) -> str:
+    """The rollout with ``integrate``'s divergence check on the plant state and on every leaf,
+    side by side (`_side_by_side`)."""
+    variants = {name: ({"monitor": name}, text) for name, text in MONITORS.items()}
+    return _side_by_side(x0, t1, dt, repeats, variants, "monitor")
+
+
+def unroll_report(x0, t1, dt, repeats: int) -> str:
+    """The rollout with two steps per loop iteration (``sweep``'s) and one, side by side
+    (`_side_by_side`)."""
+    variants = {name: ({"unroll": int(name)}, text) for name, text in UNROLLS.items()}
+    return _side_by_side(x0, t1, dt, repeats, variants, "unroll")
 
 
 def unrolled_erk(solver):
@@ -226,7 +253,7 @@ def main(argv=None) -> int:
     parser.add_argument(
         "--report",
         default="hlo,trace,monitor",
-        help="comma-separated: hlo, trace, monitor, solvers",
+        help="comma-separated: hlo, trace, monitor, unroll, solvers",
     )
     parser.add_argument(
         "--solver", default="Euler", help="diffrax solver class for the hlo and trace (Euler)"
@@ -234,6 +261,9 @@ def main(argv=None) -> int:
     parser.add_argument("--dump-hlo", type=Path, default=None, help="write the HLO text here")
     parser.add_argument(
         "--monitor", default="plant", choices=tuple(MONITORS), help="for the hlo and trace"
+    )
+    parser.add_argument(
+        "--unroll", type=int, default=2, help="integrate's unroll for the hlo and trace (2)"
     )
     args = parser.parse_args(argv)
     enable_x64(not args.float32)
@@ -243,22 +273,27 @@ def main(argv=None) -> int:
     import diffrax
 
     solver = getattr(diffrax, args.solver)()
-    rollout = CompiledRollout(paper_system(), x0, args.horizon, args.dt, solver, args.monitor)
+    rollout = CompiledRollout(
+        paper_system(), x0, args.horizon, args.dt, solver, args.monitor, args.unroll
+    )
     rollout()
     print(
         f"# {args.n} states x {steps} steps, {'float32' if args.float32 else 'float64'}, "
-        f"monitor {args.monitor!r}, solver {args.solver}, load average {os.getloadavg()[0]:.1f}, "
+        f"monitor {args.monitor!r}, unroll {args.unroll}, solver {args.solver}, "
+        f"load average {os.getloadavg()[0]:.1f}, "
         f"trace {rollout.trace_seconds:.1f} s, compile {rollout.compile_seconds:.1f} s, "
         f"XLA_FLAGS={os.environ.get('XLA_FLAGS', '')!r}"
     )
     if args.dump_hlo is not None:
         args.dump_hlo.write_text(rollout.hlo_text())
     if "hlo" in reports:
-        print(hlo_report(rollout.hlo_text()))
+        print(hlo_report(rollout.hlo_text(), args.unroll))
     if "trace" in reports:
-        print(trace_report(rollout, steps))
+        print(trace_report(rollout, steps, args.unroll))
     if "monitor" in reports:
         print(monitor_report(x0, args.horizon, args.dt, args.repeats))
+    if "unroll" in reports:
+        print(unroll_report(x0, args.horizon, args.dt, args.repeats))
     if "solvers" in reports:
         print(solvers_report(x0, args.horizon, args.dt, args.repeats))
     return 0

@@ -204,6 +204,7 @@ def integrate(
     state_bound: float = 1e8,
     monitor: Callable[[PyTree], PyTree] | None = None,
     checkpoint: bool = False,
+    unroll: int = 1,
 ) -> Rollout:
     """Integrate ``y' = vector_field(t, y, args)`` with a fixed step and online metrics.
 
@@ -219,13 +220,19 @@ def integrate(
     later, through the control it produces. ``checkpoint=True`` rematerialises each step in
     reverse mode, and each block of ``save_every > 1`` steps too, so reverse mode stores
     ``N / save_every + save_every`` carries (``save_every`` near ``sqrt(N)``: bounded memory
-    for long horizons). Pure and traceable: ``jit``, ``vmap`` and ``grad`` apply.
+    for long horizons). ``unroll`` steps run per iteration of the time loop (``lax.scan``'s
+    ``unroll``; states and event times the same bit for bit, sums to rounding): with 2, XLA:CPU
+    updates the ENN's centres and widths in place instead of copying both every step, what
+    `sweep` runs (1.07-1.15x faster, docs/sweeps.md); under reverse mode keep 1 (the tuning
+    gradient was three times slower with 5, docs/tuning.md). Pure and traceable: ``jit``,
+    ``vmap`` and ``grad`` apply.
     """
     num_steps = step_count(t0, t1, dt)
     check_positive("tolerance", tolerance)
     sliding_tolerance = tolerance if sliding_tolerance is None else sliding_tolerance
     check_positive("sliding_tolerance", sliding_tolerance)
     check_positive("state_bound", state_bound)
+    check_integer("unroll", unroll, lower=1)
     if save_every is not None:
         check_integer("save_every", save_every, lower=1)
         if num_steps % save_every != 0:
@@ -285,13 +292,13 @@ def integrate(
         return step(carry, None)[0], None
 
     if save_every is None:
-        carry, _ = jax.lax.scan(silent, carry, length=num_steps)
+        carry, _ = jax.lax.scan(silent, carry, length=num_steps, unroll=unroll)
         saved = None
     else:
 
         def block(carry, _):
             carry, sample = step(carry, None)
-            carry, _ = jax.lax.scan(silent, carry, length=save_every - 1)
+            carry, _ = jax.lax.scan(silent, carry, length=save_every - 1, unroll=unroll)
             return carry, sample
 
         if checkpoint and save_every > 1:

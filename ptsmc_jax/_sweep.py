@@ -133,7 +133,11 @@ class SweepResult:
 
 def _rollout_metrics(system: ClosedLoop, x0: jax.Array, options: "_Options") -> dict:
     """The metrics of one closed-loop rollout: `simulate`'s rollout with ``save_every=None``
-    (a diverged state has not settled: its settling and reaching times are ``inf``)."""
+    (a diverged state has not settled: its settling and reaching times are ``inf``).
+
+    Two steps per iteration of the time loop (``unroll=2`` of `integrate`): the same states
+    and event times, and XLA:CPU updates the ENN's centres and widths in place instead of
+    copying them every step (docs/sweeps.md)."""
     rollout = system.rollout(
         x0,
         t0=options.t0,
@@ -144,6 +148,7 @@ def _rollout_metrics(system: ClosedLoop, x0: jax.Array, options: "_Options") -> 
         tolerance=options.tolerance,
         sliding_tolerance=options.sliding_tolerance,
         state_bound=options.state_bound,
+        unroll=2,
     )
     metrics = rollout.metrics
     return {

@@ -212,3 +212,26 @@ def test_metrics_from_signals_treats_a_non_finite_sample_as_divergence():
         metrics = pj.metrics_from_signals(time, *signals)
         assert float(metrics.divergence_time) == 0.25 and float(metrics.settling_time) == np.inf
         assert np.isfinite(float(metrics.ise)) and np.isfinite(float(metrics.itae))
+
+
+def test_unrolled_time_loop_gives_the_same_rollout():
+    """``unroll=2`` (what `sweep` runs) changes how XLA schedules the loop, not the numbers:
+    states and event times bit for bit, the summed metrics to rounding; ``unroll`` must be a
+    positive integer."""
+    system = pj.paper_example("ptntsmc", "enn")
+    x0s = jnp.asarray(np.random.default_rng(0).uniform(-1.0, 1.0, (16, 2)))
+    options = dict(t0=0.0, t1=0.05, dt=1e-3, save_every=None)
+
+    def run(unroll):
+        return jax.jit(jax.vmap(lambda x0: system.rollout(x0, **options, unroll=unroll)))(x0s)
+
+    one, two = run(1), run(2)
+    assert jax.tree.all(jax.tree.map(lambda a, b: bool(jnp.all(a == b)), one.ys, two.ys))
+    for name in ("settling_time", "reaching_time", "peak_control", "divergence_time"):
+        np.testing.assert_array_equal(getattr(one.metrics, name), getattr(two.metrics, name))
+    for name in ("ise", "iae", "itae", "control_effort", "chattering"):
+        np.testing.assert_allclose(
+            getattr(one.metrics, name), getattr(two.metrics, name), rtol=1e-14
+        )
+    with pytest.raises(ValueError, match=r"unroll = 0 is not allowed: unroll must be >= 1"):
+        system.rollout(x0s[0], **options, unroll=0)
