@@ -81,10 +81,9 @@ class ClosedLoop(eqx.Module):
         """Raise ``ValueError`` unless the approximator maps the network input ``delta`` (two
         entries: the plant state or ``(e, e')``) to a scalar ``fhat``."""
         delta = jax.ShapeDtypeStruct((2,), jnp.result_type(float))
+        # A ValueError is the approximator's own message (e.g. gaussian_basis's) and passes.
         try:
             fhat = jax.eval_shape(self.approximator, delta)
-        except ValueError:
-            raise  # the approximator's own message (e.g. gaussian_basis's) says what is wrong
         except TypeError as error:
             raise ValueError(
                 f"approximator {type(self.approximator).__name__} does not accept the network "
