@@ -223,7 +223,7 @@ def integrate(
     for long horizons). ``unroll`` steps run per iteration of the time loop (``lax.scan``'s
     ``unroll``; states and event times the same bit for bit, sums to rounding): with 2, XLA:CPU
     updates the ENN's centres and widths in place instead of copying both every step, what
-    `sweep` runs (1.07-1.15x faster, docs/sweeps.md); under reverse mode keep 1 (the tuning
+    `sweep` runs (median 1.09x faster, docs/sweeps.md); under reverse mode keep 1 (the tuning
     gradient was three times slower with 5, docs/tuning.md). Pure and traceable: ``jit``,
     ``vmap`` and ``grad`` apply.
     """
