@@ -116,8 +116,17 @@ def build_system(config: SettlingSweepConfig, name: str) -> pt.ClosedLoop:
 
 
 def results_folder(config: SettlingSweepConfig) -> Path:
-    """``results/settling_sweep/<hash of the configuration>``: one folder per configuration."""
-    digest = hashlib.sha256(json.dumps(dataclasses.asdict(config), sort_keys=True).encode())
+    """``results/settling_sweep/<hash of the configuration>``: one folder per configuration.
+
+    The hash covers the gains in ``config.params`` files too, not only their paths, so gains
+    tuned anew get a folder of their own (the old one held a sweep of other gains, which
+    `sweep` refuses to continue)."""
+    key = dataclasses.asdict(config)
+    if config.params:
+        key["param_values"] = {
+            name: pt.load_parameters(ROOT / path)[1] for name, path in config.params
+        }
+    digest = hashlib.sha256(json.dumps(key, sort_keys=True).encode())
     return ROOT / config.results / digest.hexdigest()[:12]
 
 
