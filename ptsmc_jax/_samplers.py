@@ -246,6 +246,8 @@ def make_sampler(
         raise ValueError(
             f"{' and '.join(stray)} cannot be used with the {name} sampler (it takes {allowed})"
         )
+    # The values are checked before float() converts them (float('a') would name nothing);
+    # the samplers check them again, as they do for any caller.
     if name == "log-radius":
         radii = {"radius_min": radius_min, "radius_max": radius_max}
         for key, value in radii.items():
