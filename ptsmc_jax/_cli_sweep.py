@@ -6,27 +6,38 @@ import math
 import sys
 from pathlib import Path
 
+from ._cli_scenario import (
+    add_scenario_arguments,
+    build_parameter_sampler,
+    build_system,
+    check_scenario_arguments,
+    parse_x0,
+)
 from ._paper import APPROXIMATORS, CONTROLLERS
-from ._samplers import SAMPLERS
 
-DISTURBANCES = ("friction", "none")
+#: The initial-state samplers' command-line names (`ptsmc_jax._samplers.SAMPLERS`), here so
+#: that ``--help`` does not import JAX.
+SAMPLER_NAMES = ("box", "grid", "log-radius")
 
 
 def register(subparsers) -> None:
     """Add the ``sweep`` sub-command."""
     parser = subparsers.add_parser(
         "sweep",
-        help="settling time over many initial states (results.csv, meta.json, figures)",
-        description="Simulate the paper's closed loop from N initial states (vmapped, chunked, "
-        "spread over all devices, resumable) and write DIR/results.csv, DIR/meta.json and "
-        "two figures. Restarting with the same --out continues an interrupted sweep.",
+        help="settling time over many scenarios (results.csv, meta.json, figures)",
+        description="Simulate the paper's closed loop over N scenarios (initial states, and "
+        "with --vary leaves of the true loop; vmapped, chunked, spread over all devices, "
+        "resumable) and write DIR/results.csv, DIR/meta.json and two figures. Restarting "
+        "with the same --out continues an interrupted sweep.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     parser.add_argument("--controller", choices=CONTROLLERS, default="ptntsmc")
     parser.add_argument("--approximator", choices=APPROXIMATORS, default="enn")
-    parser.add_argument("--disturbance", choices=DISTURBANCES, default="friction")
-    parser.add_argument("--n", type=int, required=True, metavar="N", help="number of states")
+    parser.add_argument("--n", type=int, required=True, metavar="N", help="number of scenarios")
     parser.add_argument("--seed", type=int, default=0, metavar="S")
-    parser.add_argument("--sampler", choices=sorted(SAMPLERS), default="box")
+    parser.add_argument(
+        "--sampler", choices=SAMPLER_NAMES, default=None, help="initial states (default box)"
+    )
     parser.add_argument(
         "--x1-range", type=float, nargs=2, metavar=("A", "B"), help="box/grid: x1(0) range"
     )
@@ -58,6 +69,7 @@ def register(subparsers) -> None:
         help="compute the chunks in W worker processes, one CPU each (Linux; same results, "
         "faster on a CPU: docs/sweeps.md)",
     )
+    add_scenario_arguments(parser)
     parser.add_argument("--out", required=True, metavar="DIR", help="output folder")
     parser.set_defaults(run=run)
 
@@ -75,6 +87,23 @@ def _check_arguments(args: argparse.Namespace) -> None:
         if value is not None and not (math.isfinite(value) and value > 0):
             flag = "--" + name.replace("_", "-")
             raise ValueError(f"{flag} {value} is not allowed: it must be a positive number")
+    check_scenario_arguments(args)
+    if args.x0 is not None:
+        given = [
+            flag
+            for flag, value in (
+                ("--sampler", args.sampler),
+                ("--x1-range", args.x1_range),
+                ("--x2-range", args.x2_range),
+                ("--radius-min", args.radius_min),
+                ("--radius-max", args.radius_max),
+            )
+            if value is not None
+        ]
+        if given:
+            raise ValueError(
+                f"--x0 fixes the initial state: it cannot be used with {' and '.join(given)}"
+            )
     if args.radius_min is not None or args.radius_max is not None:
         from ._samplers import LogRadiusSampler
 
@@ -98,16 +127,26 @@ def _check_arguments(args: argparse.Namespace) -> None:
 def run(args: argparse.Namespace) -> int:
     """Run ``ptsmc sweep``."""
     _check_arguments(args)
-    from ._params import load_parameters
-    from ._samplers import make_sampler
+    x0 = None if args.x0 is None else parse_x0(args.x0)
+    import jax
 
-    sampler = make_sampler(
-        args.sampler,
-        x1_range=args.x1_range,
-        x2_range=args.x2_range,
-        radius_min=args.radius_min,
-        radius_max=args.radius_max,
+    jax.config.update("jax_enable_x64", not args.float32)
+    from ._params import load_parameters
+    from ._samplers import FixedState, make_sampler
+    from ._scenario import ScenarioSampler
+
+    initial = (
+        FixedState(x0)
+        if x0 is not None
+        else make_sampler(
+            args.sampler or "box",
+            x1_range=args.x1_range,
+            x2_range=args.x2_range,
+            radius_min=args.radius_min,
+            radius_max=args.radius_max,
+        )
     )
+    sampler = ScenarioSampler(initial, build_parameter_sampler(args))
     sampler.check_size(args.n)
     parameters: dict[str, float] = {}
     if args.params is not None:
@@ -118,23 +157,19 @@ def run(args: argparse.Namespace) -> int:
                 f"--controller {args.controller}"
             )
 
-    import jax
-
-    jax.config.update("jax_enable_x64", not args.float32)
-    from ._paper import paper_example
     from ._params import with_parameters
     from ._sweep import sweep
 
-    system = paper_example(
-        args.controller, args.approximator, friction=args.disturbance == "friction"
-    )
+    system = build_system(args, args.controller, args.approximator)
     system = with_parameters(system, parameters)
+    sampler.check_system(system)
     command = {
         "command": "ptsmc sweep",
         "argv": sys.argv[1:],
         "controller": args.controller,
         "approximator": args.approximator,
         "disturbance": args.disturbance,
+        "vary": args.vary,
         "params_file": args.params,
     }
     try:

@@ -203,6 +203,7 @@ def integrate(
     sliding_tolerance: float | None = None,
     state_bound: float = 1e8,
     monitor: Callable[[PyTree], PyTree] | None = None,
+    update: Callable[[Array, Array, PyTree], PyTree] | None = None,
     checkpoint: bool = False,
     unroll: int = 1,
 ) -> Rollout:
@@ -217,7 +218,10 @@ def integrate(
     accumulating and ``result`` says why. ``monitor(y)`` selects the part of the state that is
     checked (default: all of it); checking a closed loop's plant state alone is about 1.6x
     faster per step (docs/benchmarks.md) and still catches a diverging approximator one step
-    later, through the control it produces. ``checkpoint=True`` rematerialises each step in
+    later, through the control it produces. ``update(t, dt, y)``, if given, is a discrete-time
+    map applied to the state at the start of every step (and at ``t1``), before it is observed
+    and integrated: what a sampled-data controller's zero-order hold needs (`ClosedLoop.update`).
+    ``checkpoint=True`` rematerialises each step in
     reverse mode, and each block of ``save_every > 1`` steps too, so reverse mode stores
     ``N / save_every + save_every`` carries (``save_every`` near ``sqrt(N)``: bounded memory
     for long horizons). ``unroll`` steps run per iteration of the time loop (``lax.scan``'s
@@ -250,6 +254,8 @@ def integrate(
         k, y, solver_state, acc, result = carry
         t = time(k)
         alive = result == RolloutResult.successful
+        if update is not None:
+            y = update(t, jnp.asarray(dt, dtype), y)
         observation = observe(t, y)
         acc = _accumulate(acc, k, t, dt, observation, tolerance, sliding_tolerance, alive)
         y1, _, _, solver_state, solver_result = solver.step(
@@ -308,6 +314,8 @@ def integrate(
     k, y, _, acc, result = carry
     t_end = time(k)
     alive = result == RolloutResult.successful
+    if update is not None:
+        y = update(t_end, jnp.asarray(dt, dtype), y)
     last_observation = observe(t_end, y)
     acc = _accumulate(acc, k, t_end, dt, last_observation, tolerance, sliding_tolerance, alive)
     last_values = jnp.where(

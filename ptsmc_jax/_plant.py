@@ -9,7 +9,13 @@ from jaxtyping import Array, ArrayLike
 
 from ._custom_types import Scalar, State
 from ._friction import AbstractFriction, StribeckFriction
-from ._validation import check_callable, check_nonnegative, check_positive, real_array
+from ._validation import (
+    check_callable,
+    check_instance,
+    check_nonnegative,
+    check_positive,
+    real_array,
+)
 
 
 class AbstractPlant(eqx.Module):
@@ -35,9 +41,15 @@ class AbstractPlant(eqx.Module):
     def disturbance_bound(self) -> Array:
         """``ell`` of Assumption 1: ``|psi| <= ell``."""
 
-    def vector_field(self, t: ArrayLike, x: State, u: ArrayLike) -> State:
-        """``(x2, f(x) + g(x) u + psi(x, t))``, the right-hand side of (5)."""
+    def vector_field(
+        self, t: ArrayLike, x: State, u: ArrayLike, external: ArrayLike | None = None
+    ) -> State:
+        """``(x2, f(x) + g(x) u + psi(x, t) [+ external])``, the right-hand side of (5);
+        ``external`` is an added disturbance of the acceleration (a `ClosedLoop`'s
+        ``disturbance``)."""
         acceleration = self.drift(x) + self.input_gain(x) * u + self.disturbance(t, x)
+        if external is not None:
+            acceleration = acceleration + external
         return jnp.stack([x[1], acceleration])
 
 
@@ -60,6 +72,12 @@ class SingleJointArm(AbstractPlant):
         check_positive("length", self.length)
         check_nonnegative("damping", self.damping)
         check_positive("gravity", self.gravity)
+        check_instance(
+            "friction",
+            self.friction,
+            AbstractFriction,
+            hint="e.g. StribeckFriction() or NoFriction() for none",
+        )
 
     @property
     def inertia(self) -> Array:

@@ -27,6 +27,16 @@ _TWO_TO_MINUS_53 = 1.0 / 9007199254740992.0
 @jax.jit
 def _bits(key_data: jax.Array, high: jax.Array, low: jax.Array) -> jax.Array:
     key = jax.random.wrap_key_data(key_data, impl="threefry2x32")
+    return _bits_of(key, high, low)
+
+
+@jax.jit
+def _stream_bits(key_data: jax.Array, stream: jax.Array, high: jax.Array, low: jax.Array):
+    key = jax.random.fold_in(jax.random.wrap_key_data(key_data, impl="threefry2x32"), stream)
+    return _bits_of(key, high, low)
+
+
+def _bits_of(key: jax.Array, high: jax.Array, low: jax.Array) -> jax.Array:
 
     def one(high, low):
         subkey = jax.random.fold_in(jax.random.fold_in(key, high), low)
@@ -35,18 +45,24 @@ def _bits(key_data: jax.Array, high: jax.Array, low: jax.Array) -> jax.Array:
     return jax.vmap(one)(high, low)
 
 
-def uniform_samples(seed: int, indices: np.ndarray) -> np.ndarray:
+def uniform_samples(seed: int, indices: np.ndarray, *, stream: int = 0) -> np.ndarray:
     """Two float64 uniforms in ``[0, 1)`` per index, shape ``(len(indices), 2)``.
 
     Sample ``i`` depends only on ``(seed, i)``: it comes from the key ``fold_in(key(seed), i)``
     (the index is folded in as two 31-bit halves, so any non-negative ``int64`` index works,
-    with or without ``jax_enable_x64``).
+    with or without ``jax_enable_x64``). ``stream > 0`` draws from the independent key
+    ``fold_in(key(seed), stream)`` instead (the scenario parameters' and seeds' streams);
+    stream 0 is what the initial-state samplers draw.
     """
     indices = np.asarray(indices, dtype=np.int64)
     high = (indices >> 31).astype(np.uint32)
     low = (indices & 0x7FFFFFFF).astype(np.uint32)
     key_data = jax.random.key_data(jax.random.key(int(seed), impl="threefry2x32"))
-    bits = np.asarray(_bits(key_data, high, low), dtype=np.uint64)
+    if stream:
+        stream_id = np.asarray(stream, dtype=np.uint32)
+        bits = np.asarray(_stream_bits(key_data, stream_id, high, low), dtype=np.uint64)
+    else:
+        bits = np.asarray(_bits(key_data, high, low), dtype=np.uint64)
     high_bits, low_bits = bits[:, 0::2] >> np.uint64(5), bits[:, 1::2] >> np.uint64(6)
     return (high_bits * np.uint64(67108864) + low_bits).astype(np.float64) * _TWO_TO_MINUS_53
 
@@ -213,9 +229,38 @@ class GridSampler(AbstractSampler):
         ).astype(np.float64)
 
 
-_NAMES: dict[type, str] = {BoxSampler: "box", LogRadiusSampler: "log-radius", GridSampler: "grid"}
+class FixedState(AbstractSampler):
+    """Every scenario starts from the same plant state ``x0`` (a pure parameter sweep)."""
+
+    x0: tuple[float, ...] = (0.5235987755982988, 0.0)
+    coordinates: ClassVar[Coordinates] = "state"
+
+    def __check_init__(self):
+        pair = not isinstance(self.x0, str | bytes) and hasattr(self.x0, "__len__")
+        if not pair or len(self.x0) < 1:
+            raise ValueError(f"x0 = {self.x0!r} is not allowed: give the initial state X1,X2")
+        for i, value in enumerate(self.x0):
+            check_real(f"x0[{i}]", value)
+            if not math.isfinite(float(value)):
+                raise ValueError(f"x0 = {self.x0!r} is not allowed: x0 must be finite")
+
+    def sample(self, seed: int, indices: np.ndarray, n: int) -> np.ndarray:
+        """``x0`` for every index."""
+        indices = self._check_sample(seed, indices, n)
+        state = np.asarray(self.x0, dtype=np.float64)
+        return np.broadcast_to(state, (len(indices), state.shape[0])).copy()
+
+
+_NAMES: dict[type, str] = {
+    BoxSampler: "box",
+    LogRadiusSampler: "log-radius",
+    GridSampler: "grid",
+    FixedState: "fixed",
+}
 #: Command-line name -> sampler class.
-SAMPLERS: dict[str, type[AbstractSampler]] = {name: cls for cls, name in _NAMES.items()}
+SAMPLERS: dict[str, type[AbstractSampler]] = {
+    name: cls for cls, name in _NAMES.items() if cls is not FixedState
+}
 
 
 def make_sampler(
@@ -265,6 +310,7 @@ def make_sampler(
 __all__ = [
     "AbstractSampler",
     "BoxSampler",
+    "FixedState",
     "GridSampler",
     "LogRadiusSampler",
     "make_sampler",

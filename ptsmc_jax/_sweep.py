@@ -1,24 +1,19 @@
-"""Monte-Carlo settling-time sweeps: many initial states, one closed loop, bounded memory.
+"""Monte-Carlo sweeps: many scenarios of one closed loop, bounded memory, resumable.
 
-The batch is ``jax.vmap`` of exactly the rollout `simulate` runs (`integrate` over the
-`ClosedLoop`'s ``vector_field`` and ``observe`` with ``save_every=None``), so memory per state
-does not grow with the horizon and every metric of SPEC section 7 is accumulated online. The
-states are processed in chunks of a fixed size, which bounds memory for any ``N``; the chunks
-are spread over all visible devices, one whole chunk per device at a time, each device running
-the same program compiled for one device (on CPU, four devices give bit for bit the results of
-one), and the same code runs on one CPU, several GPUs or several hosts through
-``jax.distributed``. With an output folder every finished chunk is written atomically to
-``DIR/chunks/``; a sweep restarted with the same folder and configuration skips the chunks it
-finds and gives results identical to an uninterrupted run (docs/sweeps.md).
+A sweep is a client of the one executor (`ptsmc_jax._execute.execute`): its per-scenario
+evaluation is ``jax.vmap`` of exactly the rollout `simulate` runs (`integrate` over the
+`ClosedLoop`'s ``vector_field`` and ``observe`` with ``save_every=None``), on the system with
+that scenario's leaves set (`ptsmc_jax._scenario`), so memory per scenario does not grow with
+the horizon and every metric is accumulated online. The executor computes the scenarios in
+chunks of one size on all devices (or pinned CPU worker processes), writes each finished chunk
+atomically to ``DIR/chunks/`` and, on a restart with the same folder and configuration, reuses
+the chunks it finds, so the results equal an uninterrupted run's (docs/sweeps.md).
 """
 
-import contextlib
 import dataclasses
-import hashlib
 import json
 import math
 import platform
-import sys
 import time
 from collections.abc import Mapping, Sequence
 from importlib import metadata
@@ -30,19 +25,40 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.sharding import Mesh, NamedSharding, PartitionSpec, SingleDeviceSharding
+from jaxtyping import Array
 
 from ._closed_loop import ClosedLoop
+from ._execute import (
+    AbstractEvaluation,
+    AbstractProgress,
+    ChunkStore,
+    as_progress,
+    atomic_write,
+    execute,
+    fingerprint,
+    make_backend,
+    to_json,
+    write_arrays,
+    write_json,
+)
 from ._integrate import RolloutResult, step_count
 from ._params import controller_name, get_parameters
-from ._persistence import atomic_write, system_fingerprint
 from ._reaching import PredefinedTimeReachingLaw
 from ._samplers import AbstractSampler, BoxSampler
+from ._scenario import (
+    ScenarioSampler,
+    as_scenario_sampler,
+    seed_paths,
+    set_leaves,
+    with_nominal_model,
+    with_scenario_seed,
+)
 from ._surface import PredefinedTimeSurface
 from ._validation import check_instance, check_integer, check_positive
-from ._workers import CpuWorkers, Stored, available_cpus, check_workers
 
-#: The columns of ``results.csv``, in order (docs/sweeps.md describes each).
+#: The columns of ``results.csv`` of a sweep that varies no leaf, in order (docs/sweeps.md
+#: describes each); a sweep that varies leaves adds one column per varied name after
+#: ``edot0`` (`csv_columns`).
 CSV_COLUMNS: tuple[str, ...] = (
     "x1_0",
     "x2_0",
@@ -56,7 +72,13 @@ CSV_COLUMNS: tuple[str, ...] = (
     "diverged",
 )
 _METRICS = ("settling_time", "reaching_time", "ise", "peak_u", "chattering", "divergence_time")
-_FORMAT_VERSION = 1
+_FORMAT_VERSION = 2
+
+
+def csv_columns(varied: Sequence[str] = (), seeded: bool = False) -> tuple[str, ...]:
+    """The columns of ``results.csv``: the initial state and error, one per varied leaf
+    (headed by its name), ``scenario_seed`` if the system has seeded noise, the metrics."""
+    return (*CSV_COLUMNS[:4], *varied, *(("scenario_seed",) if seeded else ()), *CSV_COLUMNS[4:])
 
 
 def _result_names() -> dict[int, str]:
@@ -65,16 +87,19 @@ def _result_names() -> dict[int, str]:
 
 @dataclasses.dataclass(frozen=True)
 class SweepResult:
-    """What `sweep` returns: per-state initial conditions, metrics and result codes.
+    """What `sweep` returns: per-scenario initial conditions, varied leaves, metrics and
+    result codes.
 
-    Arrays have one entry per initial state, in index order. ``initial_states`` holds
-    ``(x1(0), x2(0))``, ``initial_errors`` ``(e(0), e'(0))`` (6). ``settling_time`` and
-    ``reaching_time`` follow SPEC section 7 (resolution one step, ``inf`` if not settled within
-    the horizon, and ``inf`` for a diverged state); ``ise`` is the integral of ``e^2``,
-    ``peak_u`` is ``max |u|``, ``chattering`` the total variation of ``u``, all accumulated up
-    to the divergence time where a state diverged. ``result`` holds `RolloutResult` codes
-    (``result_names`` maps them to names, ``diverged`` is ``result != successful``).
-    ``meta`` is the content of meta.json.
+    Arrays have one entry per scenario, in index order. ``initial_states`` holds
+    ``(x1(0), x2(0))``, ``initial_errors`` ``(e(0), e'(0))`` (6); ``parameters`` maps each
+    varied leaf's name to its values; ``scenario_seed`` is each scenario's own seed where the
+    system has seeded noise (`None` otherwise). ``settling_time`` and ``reaching_time`` are
+    those of the Theory page (resolution one step, ``inf`` if not settled within the horizon);
+    ``ise`` is the integral of ``e^2``, ``peak_u`` is ``max |u|``, ``chattering`` the total
+    variation of ``u``. A diverged scenario has settling and reaching times ``inf`` and
+    ``ise``, ``peak_u``, ``chattering`` NaN (its ``divergence_time`` says when). ``result``
+    holds `RolloutResult` codes (``result_names`` maps them to names, ``diverged`` is
+    ``result != successful``). ``meta`` is the content of meta.json.
     """
 
     initial_states: np.ndarray
@@ -87,6 +112,8 @@ class SweepResult:
     divergence_time: np.ndarray
     result: np.ndarray
     meta: dict[str, Any]
+    parameters: dict[str, np.ndarray] = dataclasses.field(default_factory=dict)
+    scenario_seed: np.ndarray | None = None
 
     @property
     def diverged(self) -> np.ndarray:
@@ -100,7 +127,7 @@ class SweepResult:
 
     @property
     def predefined_bound(self) -> float | None:
-        """``T1 + T2`` of a PT-NTSMC (SPEC section 4); ``None`` for other controllers."""
+        """``T1 + T2`` of a PT-NTSMC (the bound of (24)); ``None`` for other controllers."""
         return self.meta.get("predefined_bound")
 
     @property
@@ -110,12 +137,15 @@ class SweepResult:
         return np.array([names[int(code)] for code in self.result])
 
     def columns(self) -> dict[str, np.ndarray]:
-        """The columns of ``results.csv`` (`CSV_COLUMNS`) as a dict of arrays."""
+        """The columns of ``results.csv`` (`csv_columns`) as a dict of arrays."""
+        seeded = {} if self.scenario_seed is None else {"scenario_seed": self.scenario_seed}
         return {
             "x1_0": self.initial_states[:, 0],
             "x2_0": self.initial_states[:, 1],
             "e0": self.initial_errors[:, 0],
             "edot0": self.initial_errors[:, 1],
+            **self.parameters,
+            **seeded,
             "settling_time": self.settling_time,
             "reaching_time": self.reaching_time,
             "ise": self.ise,
@@ -131,39 +161,10 @@ class SweepResult:
 # --------------------------------------------------------------------------- the batched rollout
 
 
-def _rollout_metrics(system: ClosedLoop, x0: jax.Array, options: "_Options") -> dict:
-    """The metrics of one closed-loop rollout: `simulate`'s rollout with ``save_every=None``
-    (a diverged state has not settled: its settling and reaching times are ``inf``).
-
-    Two steps per iteration of the time loop (``unroll=2`` of `integrate`): the same states
-    and event times, and XLA:CPU updates the ENN's centres and widths in place instead of
-    copying them every step (docs/sweeps.md)."""
-    rollout = system.rollout(
-        x0,
-        t0=options.t0,
-        t1=options.t1,
-        dt=options.dt,
-        solver=options.solver,
-        save_every=None,
-        tolerance=options.tolerance,
-        sliding_tolerance=options.sliding_tolerance,
-        state_bound=options.state_bound,
-        unroll=2,
-    )
-    metrics = rollout.metrics
-    return {
-        "settling_time": metrics.settling_time,
-        "reaching_time": metrics.reaching_time,
-        "ise": metrics.ise,
-        "peak_u": metrics.peak_control,
-        "chattering": metrics.chattering,
-        "divergence_time": metrics.divergence_time,
-        "result": rollout.result._value.astype(jnp.int8),
-    }
-
-
 @dataclasses.dataclass(frozen=True)
-class _Options:
+class RolloutOptions:
+    """The options of one rollout that a sweep's scenarios share (see `simulate`)."""
+
     t0: float
     t1: float
     dt: float
@@ -171,6 +172,61 @@ class _Options:
     tolerance: float
     sliding_tolerance: float | None
     state_bound: float
+
+
+class SweepEvaluation(AbstractEvaluation):
+    """The metrics of one chunk of scenarios: for each, the system with the scenario's leaves
+    set (and its own seed combined into every ``seed`` leaf), rolled out from its initial
+    state as `simulate` would with ``save_every=None``.
+
+    Two steps per iteration of the time loop (``unroll=2`` of `integrate`): the same states
+    and event times, and XLA:CPU updates the ENN's centres and widths in place instead of
+    copying them every step (docs/sweeps.md). Initial points in error coordinates become
+    plant states with the scenario's own reference at ``t0``: ``x = xd(t0) + e``.
+    """
+
+    system: ClosedLoop
+    options: RolloutOptions = eqx.field(static=True)
+    coordinates: str = eqx.field(static=True)
+    seeded: bool = eqx.field(static=True)
+
+    def __call__(self, shared, batch) -> dict[str, Array]:
+        """``batch = {"points", "parameters", "seeds"}`` of one chunk."""
+        options = self.options
+
+        def one(points, parameters, seed):
+            system = set_leaves(self.system, parameters)
+            if self.seeded:
+                system = with_scenario_seed(system, seed)
+            reference = system.reference(options.t0)
+            offset = jnp.stack([reference.position, reference.velocity]).astype(points.dtype)
+            x0 = points if self.coordinates == "state" else points + offset
+            rollout = system.rollout(
+                x0,
+                t0=options.t0,
+                t1=options.t1,
+                dt=options.dt,
+                solver=options.solver,
+                save_every=None,
+                tolerance=options.tolerance,
+                sliding_tolerance=options.sliding_tolerance,
+                state_bound=options.state_bound,
+                unroll=2,
+            )
+            metrics = rollout.metrics
+            return {
+                "settling_time": metrics.settling_time,
+                "reaching_time": metrics.reaching_time,
+                "ise": metrics.ise,
+                "peak_u": metrics.peak_control,
+                "chattering": metrics.chattering,
+                "divergence_time": metrics.divergence_time,
+                "result": rollout.result._value.astype(jnp.int8),
+                "initial_states": x0,
+                "initial_errors": x0 - offset,
+            }
+
+        return jax.vmap(one)(batch["points"], batch["parameters"], batch["seeds"])
 
 
 def _cast(tree, dtype):
@@ -182,180 +238,7 @@ def _cast(tree, dtype):
     return jax.tree.map(cast, tree)
 
 
-def _to_host(tree) -> dict[str, np.ndarray]:
-    if jax.process_count() > 1:
-        from jax.experimental import multihost_utils
-
-        tree = multihost_utils.process_allgather(tree, tiled=True)
-    return {name: np.asarray(value) for name, value in tree.items()}
-
-
-#: Compiled chunk rollouts, keyed by everything that shapes the computation (see _cache_key).
-_COMPILED: dict[Any, Any] = {}
-
-
-def _cache_key(dynamic, static, options, dtype, chunk_size, device) -> Any:
-    static_leaves, static_treedef = jax.tree.flatten(static)
-    dynamic_leaves, dynamic_treedef = jax.tree.flatten(dynamic)
-    key = (
-        static_treedef,
-        tuple(static_leaves),
-        dynamic_treedef,
-        tuple((leaf.shape, str(leaf.dtype)) for leaf in dynamic_leaves),
-        options,
-        str(dtype),
-        chunk_size,
-        (device.platform, device.id, device.process_index),
-    )
-    try:
-        hash(key)
-    except TypeError:  # an unhashable static field: compile every time
-        return None
-    return key
-
-
-class _BatchRunner:
-    """The compiled ``vmap`` of the rollout over one padded chunk, on all devices at once.
-
-    Every device computes whole chunks with its own executable of one program: the one XLA
-    compiles for a single device and a ``(chunk_size, 2)`` batch. A state's metrics therefore
-    do not depend on the device or process count, which a partitioned (SPMD) program, or a
-    batch of another shape, would change in the last bits (docs/sweeps.md). The gains are
-    arguments, not constants, so a new system of the same structure (another gain, another
-    controller instance) reuses the compiled executables.
-    """
-
-    def __init__(self, system, options, dtype, chunk_size, devices):
-        self.devices = list(devices)
-        self.batch = NamedSharding(
-            Mesh(np.asarray(self.devices), ("batch",)), PartitionSpec("batch")
-        )
-        self.dtype = dtype
-        self.chunk_size = chunk_size
-        dynamic, static = eqx.partition(_cast(system, dtype), eqx.is_array)
-        host_leaves = jax.tree.map(np.asarray, dynamic)
-
-        def run(dynamic, x0):
-            closed_loop = eqx.combine(dynamic, static)
-            return jax.vmap(lambda x: _rollout_metrics(closed_loop, x, options))(x0)
-
-        jitted = jax.jit(run)
-        self.dynamic: dict[Any, Any] = {}
-        self.compiled: dict[Any, Any] = {}
-        self.compile_time = 0.0
-        for device in self.devices:
-            if device.process_index != jax.process_index():
-                continue
-            self.dynamic[device] = jax.device_put(host_leaves, device)
-            key = _cache_key(dynamic, static, options, dtype, chunk_size, device)
-            if key is not None and key in _COMPILED:
-                self.compiled[device] = _COMPILED[key]
-                continue
-            sharding = SingleDeviceSharding(device)
-            abstract_x0 = jax.ShapeDtypeStruct((chunk_size, 2), dtype, sharding=sharding)
-            start = time.perf_counter()
-            self.compiled[device] = jitted.lower(self.dynamic[device], abstract_x0).compile()
-            self.compile_time += time.perf_counter() - start
-            if key is not None:
-                _COMPILED[key] = self.compiled[device]
-
-    def __call__(self, chunks: Sequence[np.ndarray]) -> list[dict[str, np.ndarray]]:
-        """The metrics of up to one padded chunk per device, chunk ``j`` on device ``j``."""
-        count = len(chunks)
-        assert 0 < count <= len(self.devices)
-        multiprocess = jax.process_count() > 1
-        # All devices take part in a multi-process gather: those without a chunk redo the last.
-        slots = len(self.devices) if multiprocess else count
-        chunks = [*chunks, *[chunks[-1]] * (slots - count)]
-        outputs = {}
-        for device, states in zip(self.devices[:slots], chunks, strict=True):
-            if device in self.compiled:  # asynchronous dispatch: the devices run concurrently
-                x0 = jax.device_put(np.ascontiguousarray(states, dtype=self.dtype), device)
-                outputs[device] = self.compiled[device](self.dynamic[device], x0)
-        if not multiprocess:
-            return [_to_host(outputs[device]) for device in self.devices[:count]]
-        shape = (len(self.devices) * self.chunk_size,)
-        gathered = _to_host(
-            {
-                name: jax.make_array_from_single_device_arrays(
-                    shape, self.batch, [output[name] for output in outputs.values()]
-                )
-                for name in (*_METRICS, "result")
-            }
-        )
-        size = self.chunk_size
-        return [
-            {name: value[j * size : (j + 1) * size] for name, value in gathered.items()}
-            for j in range(count)
-        ]
-
-
-#: The `_BatchRunner` of a worker process, for the sweep it was last given (see `_in_worker`).
-_WORKER_RUNNER: dict[str, Any] = {}
-
-
-def _in_worker(sweep_job, states: np.ndarray | None = None):
-    """In a worker process: the metrics of one padded chunk (or, for ``states=None``, the
-    compile time), by the one-device `_BatchRunner` program built once per sweep."""
-    if _WORKER_RUNNER.get("job") is not sweep_job:
-        system, options, dtype, chunk_size = sweep_job
-        runner = _BatchRunner(system, options, jnp.dtype(dtype), chunk_size, jax.devices()[:1])
-        _WORKER_RUNNER.update(job=sweep_job, runner=runner)
-    runner = _WORKER_RUNNER["runner"]
-    return runner.compile_time if states is None else runner([states])[0]
-
-
-class _WorkerRunner:
-    """`_BatchRunner`'s one-device program in worker processes pinned to one CPU each
-    (`CpuWorkers`), one chunk per worker at a time: the same metrics, bit for bit, as one
-    process, and on a CPU faster than its kernels split over all cores (docs/sweeps.md)."""
-
-    def __init__(self, system, options, dtype, chunk_size, workers: CpuWorkers):
-        self.workers = workers
-        workers.store("sweep", (system, options, dtype.name, chunk_size))
-        self.compile_time = max(workers.map(_in_worker, [(Stored("sweep"),)] * len(workers)))
-
-    def __call__(self, chunks: Sequence[np.ndarray]) -> list[dict[str, np.ndarray]]:
-        """The metrics of up to one padded chunk per worker, chunk ``j`` on worker ``j``."""
-        return self.workers.map(_in_worker, [(Stored("sweep"), chunk) for chunk in chunks])
-
-
 # ------------------------------------------------------------------------- files and resumption
-
-
-def _write_chunk(path: Path, arrays: Mapping[str, np.ndarray]) -> None:
-    atomic_write(path, lambda file: np.savez(file, **arrays))  # pyright: ignore[reportArgumentType]
-
-
-def _read_chunk(path: Path, start: int, stop: int) -> dict[str, np.ndarray] | None:
-    """A finished chunk, or ``None`` if the file is missing or does not hold that chunk."""
-    try:
-        with np.load(path) as data:
-            arrays = {name: data[name] for name in data.files}
-    except (OSError, ValueError, EOFError):
-        return None
-    bounds = arrays.get("bounds")
-    if bounds is None or tuple(int(b) for b in bounds) != (start, stop):
-        return None
-    return arrays
-
-
-def _jsonable(value: Any) -> Any:
-    if isinstance(value, Mapping):
-        return {str(key): _jsonable(item) for key, item in value.items()}
-    if isinstance(value, list | tuple):
-        return [_jsonable(item) for item in value]
-    if isinstance(value, np.ndarray | jax.Array) or np.isscalar(value):
-        array = np.asarray(value)
-        if array.ndim:
-            return [_jsonable(item) for item in array.tolist()]
-        item = array.item()
-        if isinstance(item, float) and not math.isfinite(item):
-            return str(item)
-        return item
-    if value is None or isinstance(value, str | bool | int):
-        return value
-    return repr(value)
 
 
 def _versions() -> dict[str, str]:
@@ -369,7 +252,8 @@ def _versions() -> dict[str, str]:
 
 
 def predefined_bound(system: ClosedLoop) -> float | None:
-    """``T1 + T2``, the predefined bound on the ideal settling time (SPEC section 4).
+    """``T1 + T2``, the predefined bound on the ideal settling time (docs: Theory, the
+    controller).
 
     ``None`` unless the controller is a PT-NTSMC (surface (7) and reaching law (25)).
     """
@@ -389,7 +273,12 @@ def _describe_system(system: ClosedLoop) -> dict[str, Any]:
         "plant_class": type(system.plant).__name__,
         "friction_class": type(getattr(system.plant, "friction", None)).__name__,
         "reference_class": type(system.reference).__name__,
+        "disturbance_class": type(system.disturbance).__name__,
         "approximator_input": system.approximator_input,
+        "actuator_limit": float(system.actuator.limit),
+        "rate_limit": float(system.actuator.rate_limit),
+        "sample_period": None if system.sampling is None else float(system.sampling.period),
+        "measurement_noise": None if system.sampling is None else float(system.sampling.noise),
     }
     try:
         description["controller"] = controller_name(system)
@@ -406,7 +295,7 @@ def _describe_system(system: ClosedLoop) -> dict[str, Any]:
 
 def sweep(
     system: ClosedLoop,
-    sampler: AbstractSampler | None = None,
+    sampler: AbstractSampler | ScenarioSampler | None = None,
     *,
     n: int,
     seed: int = 0,
@@ -421,48 +310,67 @@ def sweep(
     chunk_size: int = 4096,
     out: str | Path | None = None,
     devices: Sequence[Any] | None = None,
-    progress: bool = True,
+    progress: bool | AbstractProgress = True,
     config: Mapping[str, Any] | None = None,
     workers: int | None = None,
 ) -> SweepResult:
-    """Simulate ``system`` from ``n`` initial states and return their metrics (SPEC section 7).
+    """Simulate ``system`` over ``n`` scenarios and return their metrics.
 
-    The states come from ``sampler`` (a `BoxSampler` of plant states by default; see
-    `LogRadiusSampler`, `GridSampler`) and are fixed by ``seed`` and their index alone.
-    Each is rolled out exactly as ``simulate(system, x0, t0=t0, t1=t1, dt=dt, solver=solver,
-    tolerance=..., sliding_tolerance=..., state_bound=..., save_every=None, throw=False)`` would:
-    plant (5), controller (24) (or another registered one), adaptive laws (34)-(37), with the
-    metrics accumulated online, in ``dtype`` (default: the default float type; ``float32``
-    casts the system's gains and the states).
+    Args:
+        system: the closed loop (true plant, controller and its model, approximator,
+            disturbance, actuator, sampling).
+        sampler: what varies per scenario: an initial-state sampler (`BoxSampler` of plant
+            states by default; `LogRadiusSampler`, `GridSampler`, `FixedState`) or a
+            `ScenarioSampler`, the product of one with a `ParameterSampler` of named leaves
+            (``plant.mass``, ``disturbance.amplitude``, ...). Scenarios are fixed by ``seed``
+            and their index alone. Varying a leaf of ``plant`` varies the true plant only: the
+            controller's model stays nominal (`ptsmc_jax._scenario.with_nominal_model`).
+        n: the number of scenarios.
+        seed: the seed of the sampler (and of each scenario's own noise seed).
+        t0, t1, dt, solver, tolerance, sliding_tolerance, state_bound: the rollout's options,
+            as in `simulate` (each scenario is rolled out exactly as ``simulate(...,
+            save_every=None, throw=False)`` would).
+        dtype: the float dtype of the rollout (default: JAX's default float; ``float32``
+            casts the system's gains and the states).
+        chunk_size: scenarios computed at once per device (worker): memory is bounded for any
+            ``n`` and the results do not depend on the device count.
+        out: a folder; each finished chunk is written atomically to ``out/chunks/`` and, at
+            the end, ``results.csv``, ``results.npz`` and ``meta.json``. A sweep restarted
+            with the same ``out`` and configuration continues from the chunks it finds (a
+            different configuration raises ``ValueError`` naming what differs).
+        devices: the devices to spread chunks over (default: all devices of all processes).
+        progress: ``True`` for a tqdm bar, ``False`` for none, or an `AbstractProgress`
+            (e.g. `CallbackProgress`).
+        config: extra JSON-able data recorded in meta.json (e.g. the command line).
+        workers: compute the chunks in that many worker processes pinned to one CPU each
+            instead of on ``devices``: the same results bit for bit, faster on a CPU
+            (docs/sweeps.md, "Several CPUs"). Not with several JAX processes.
 
-    ``chunk_size`` states are computed at once on each of ``devices`` (default: all devices of
-    all processes), one chunk per device, so memory is bounded for any ``n``, all devices are
-    busy when there are at least as many chunks as devices, and the results do not depend on
-    the device count. With ``out``, each finished chunk is written atomically to
-    ``out/chunks/`` and, at the end, ``out/results.csv``, ``out/results.npz`` and
-    ``out/meta.json``; a sweep restarted with the same ``out`` and
-    configuration continues from the chunks it finds (a different configuration raises
-    ``ValueError``). ``config`` is extra JSON-able data recorded in meta.json (e.g. the
-    command line). ``progress`` shows a tqdm bar with trajectories per second and ETA.
+    Returns:
+        A `SweepResult`: per scenario its initial state and error, varied leaves, metrics
+        and result code.
 
-    ``workers``: compute the chunks in that many worker processes, each pinned to one CPU of
-    this process (`CpuWorkers`), instead of on ``devices``: one chunk per worker at a time,
-    each by the same one-device program, so the results are the same bit for bit. On a CPU
-    this is faster than one process, whose XLA splits every small kernel over all cores
-    (docs/sweeps.md, "Several CPUs"). Not with several JAX processes.
+    Raises:
+        ValueError: for bad input, naming the argument.
     """
     wall_start = time.perf_counter()
     check_instance("system", system, ClosedLoop)
     sampler = BoxSampler() if sampler is None else sampler
     check_instance(
-        "sampler", sampler, AbstractSampler, hint="e.g. BoxSampler(), LogRadiusSampler()"
+        "sampler",
+        sampler,
+        (AbstractSampler, ScenarioSampler),
+        hint="e.g. BoxSampler(), LogRadiusSampler(), ScenarioSampler(...)",
     )
-    sampler.check_size(n)
+    scenarios = as_scenario_sampler(sampler)
+    scenarios.check_size(n)
+    scenarios.check_system(system)
     n = int(n)
     check_integer("chunk_size", chunk_size, lower=1)
     chunk_size = min(int(chunk_size), n)
     check_integer("seed", seed, lower=0)
     num_steps = step_count(t0, t1, dt)
+    system.check_step(float(dt))
     check_positive("tolerance", tolerance)
     if sliding_tolerance is not None:
         check_positive("sliding_tolerance", sliding_tolerance)
@@ -481,16 +389,11 @@ def sweep(
         )
     solver = diffrax.Euler() if solver is None else solver
     check_instance("solver", solver, diffrax.AbstractSolver, hint="e.g. diffrax.Euler()")
-    if workers is not None:
-        check_workers(workers)
-        if devices is not None:
-            raise ValueError("devices and workers are not allowed together: give one of them")
-        if jax.process_count() > 1:
-            raise ValueError(
-                f"workers = {workers!r} is not allowed with {jax.process_count()} JAX processes"
-            )
-    devices = list(jax.devices()) if devices is None else _check_devices(devices)
-    options = _Options(
+    if workers is not None and devices is not None:
+        raise ValueError("devices and workers are not allowed together: give one of them")
+    backend = make_backend(devices, workers)
+    reporter = as_progress(progress)
+    options = RolloutOptions(
         t0=float(t0),
         t1=float(t1),
         dt=float(dt),
@@ -499,11 +402,16 @@ def sweep(
         sliding_tolerance=None if sliding_tolerance is None else float(sliding_tolerance),
         state_bound=float(state_bound),
     )
+    if any(name == "plant" or name.startswith("plant.") for name in scenarios.names):
+        system = with_nominal_model(system)
+    seeded = bool(seed_paths(system))
 
+    initial = scenarios.initial.describe()
     run_config = {
         "n": n,
         "seed": int(seed),
-        "sampler": sampler.describe(),
+        "sampler": initial,
+        "varied": None if scenarios.parameters is None else scenarios.parameters.describe(),
         "t0": options.t0,
         "t1": options.t1,
         "dt": options.dt,
@@ -516,225 +424,131 @@ def sweep(
         "chunk_size": chunk_size,
         "system": _describe_system(system),
     }
-    fingerprint = hashlib.sha256(
-        json.dumps(_jsonable(run_config), sort_keys=True).encode()
-        + system_fingerprint(system).encode()
-    ).hexdigest()
     is_writer = jax.process_index() == 0
-    out = None if out is None else Path(out)
+    store = None
     if out is not None:
-        _claim_output(out, run_config, fingerprint, is_writer)
+        store = ChunkStore(
+            out,
+            record="sweep.json",
+            config=run_config,
+            fingerprint=fingerprint(run_config, system),
+            is_writer=is_writer,
+            progress=reporter,
+        )
+    names = scenarios.names
 
-    num_chunks = math.ceil(n / chunk_size)
-    bounds = [(i * chunk_size, min((i + 1) * chunk_size, n)) for i in range(num_chunks)]
-    chunk_path = lambda i: out / "chunks" / f"chunk_{i:05d}.npz"  # type: ignore[operator]
-    finished: dict[int, dict[str, np.ndarray]] = {}
-    if out is not None:
-        for i, (start, stop) in enumerate(bounds):
-            arrays = _read_chunk(chunk_path(i), start, stop)
-            if arrays is not None:
-                finished[i] = arrays
-        finished = _agree_on_finished(finished, num_chunks)
-    resumed_chunks = len(finished)
-
-    todo = [i for i in range(num_chunks) if i not in finished]
-    stack = contextlib.ExitStack()
-    runner: _BatchRunner | _WorkerRunner | None = None
-    if todo and workers is not None:
-        pool = stack.enter_context(CpuWorkers(workers))
-        try:
-            runner = _WorkerRunner(system, options, dtype, chunk_size, pool)
-        except BaseException:
-            stack.close()
-            raise
-    elif todo:
-        runner = _BatchRunner(system, options, dtype, chunk_size, devices)
-    parallel = len(devices) if workers is None else workers
-    reference = system.reference(options.t0)
-    offset = np.array([float(reference.position), float(reference.velocity)])
-
-    from tqdm.auto import tqdm
-
-    bar = tqdm(
-        total=n,
-        initial=sum(stop - start for i, (start, stop) in enumerate(bounds) if i in finished),
-        unit="traj",
-        unit_scale=n >= 10_000,
-        desc="sweep",
-        disable=not progress or not is_writer,
-        file=sys.stderr,
-        smoothing=0.1,
-    )
-    run_start = time.perf_counter()
-    computed_states = 0
-    collected = dict(finished)
-
-    def initial_points(i: int) -> tuple[np.ndarray, np.ndarray]:
-        start, stop = bounds[i]
-        points = sampler.sample(int(seed), np.arange(start, stop), n)
-        if sampler.coordinates == "state":
-            states, errors = points, points - offset
-        else:
-            states, errors = points + offset, points
-        if not np.all(np.isfinite(states)):
+    def items(start: int, stop: int):
+        drawn = scenarios.sample(int(seed), np.arange(start, stop), n)
+        if not np.all(np.isfinite(drawn.points)):
             raise ValueError(
-                f"the {sampler.name()} sampler gave non-finite initial states in chunk {i}"
+                f"the {scenarios.initial.name()} sampler gave non-finite initial states for "
+                f"scenarios {start}:{stop}"
             )
-        return states, errors
+        batch = {
+            "points": drawn.points.astype(dtype),
+            "parameters": {name: drawn.parameters[name].astype(dtype) for name in names},
+            "seeds": drawn.seeds,
+        }
+        record = {f"parameter:{name}": drawn.parameters[name] for name in names}
+        if seeded:
+            record["scenario_seed"] = drawn.seeds
+        return batch, record
 
-    with stack, bar:
-        # One chunk per device (worker) at a time; every chunk is padded to chunk_size states.
-        for first in range(0, len(todo), parallel):
-            group = todo[first : first + parallel]
-            points = [initial_points(i) for i in group]
-            padded = [
-                np.concatenate([states, np.repeat(states[-1:], chunk_size - len(states), 0)])
-                for states, _ in points
-            ]
-            assert runner is not None
-            for i, (states, errors), metrics in zip(group, points, runner(padded), strict=True):
-                start, stop = bounds[i]
-                arrays = {name: value[: stop - start] for name, value in metrics.items()}
-                arrays |= {
-                    "initial_states": states,
-                    "initial_errors": errors,
-                    "bounds": np.array([start, stop]),
-                }
-                if out is not None and is_writer:
-                    _write_chunk(chunk_path(i), arrays)
-                collected[i] = arrays
-                computed_states += stop - start
-                bar.update(stop - start)
-    run_time = time.perf_counter() - run_start
-
-    gathered = {
-        name: np.concatenate([collected[i][name] for i in range(num_chunks)])
-        for name in (*_METRICS, "result", "initial_states", "initial_errors")
-    }
+    evaluation = SweepEvaluation(
+        system=_cast(system, dtype),
+        options=options,
+        coordinates=scenarios.initial.coordinates,
+        seeded=seeded,
+    )
+    with backend:
+        execution = execute(
+            evaluation,
+            items,
+            count=n,
+            chunk_size=chunk_size,
+            backend=backend,
+            store=store,
+            progress=reporter,
+            description="sweep",
+        )
+    gathered = execution.arrays
     result_names = _result_names()
     codes, counts = np.unique(gathered["result"], return_counts=True)
+    computed = execution.computed_items
     meta = {
         "format_version": _FORMAT_VERSION,
-        "config": _jsonable(run_config) | {"extra": _jsonable(dict(config or {}))},
-        "fingerprint": fingerprint,
+        "config": to_json(run_config) | {"extra": to_json(dict(config or {}))},
+        "fingerprint": None if store is None else store.fingerprint,
         "seed": int(seed),
         "n": n,
         "predefined_bound": predefined_bound(system),
-        "csv_columns": list(CSV_COLUMNS),
+        "varied": list(names),
+        "csv_columns": list(csv_columns(names, seeded)),
         "result_counts": {result_names[int(c)]: int(k) for c, k in zip(codes, counts, strict=True)},
         "diverged": int(np.sum(gathered["result"] != int(RolloutResult.successful._value))),
         "versions": _versions(),
-        "backend": jax.default_backend(),
-        "device_count": len(devices) if workers is None else workers,
-        "process_count": jax.process_count(),
-        "workers": workers,
-        "devices": [str(device) for device in devices]
-        if workers is None
-        else [f"worker on CPU {cpu}" for cpu in available_cpus()[:workers]],
-        "resumed_chunks": resumed_chunks,
-        "computed_states": computed_states,
-        "compile_time_s": None if runner is None else runner.compile_time,
-        "run_time_s": run_time,
-        "state_steps_per_s": computed_states * num_steps / run_time if computed_states else None,
+        **backend.describe(),
+        "resumed_chunks": execution.resumed_chunks,
+        "computed_states": computed,
+        "compile_time_s": execution.compile_time,
+        "run_time_s": execution.run_time,
+        "state_steps_per_s": computed * num_steps / execution.run_time if computed else None,
         "wall_time_s": time.perf_counter() - wall_start,
     }
+    diverged = gathered["result"] != int(RolloutResult.successful._value)
+    # One convention for a diverged scenario: not settled (inf) and no integral (NaN).
+    nan_if_diverged = lambda values: np.where(diverged, np.nan, values)
     result = SweepResult(
-        initial_states=gathered["initial_states"],
-        initial_errors=gathered["initial_errors"],
+        initial_states=gathered["initial_states"].astype(np.float64),
+        initial_errors=gathered["initial_errors"].astype(np.float64),
         settling_time=gathered["settling_time"],
         reaching_time=gathered["reaching_time"],
-        ise=gathered["ise"],
-        peak_u=gathered["peak_u"],
-        chattering=gathered["chattering"],
+        ise=nan_if_diverged(gathered["ise"]),
+        peak_u=nan_if_diverged(gathered["peak_u"]),
+        chattering=nan_if_diverged(gathered["chattering"]),
         divergence_time=gathered["divergence_time"],
         result=gathered["result"],
         meta=meta,
+        parameters={name: gathered[f"parameter:{name}"] for name in names},
+        scenario_seed=gathered["scenario_seed"] if seeded else None,
     )
     if out is not None and is_writer:
         save_sweep(out, result)
     return result
 
 
-def _check_devices(devices: Any) -> list[Any]:
-    """``devices`` as a list; raise for what is not a non-empty list of distinct devices."""
-    hint = "e.g. jax.devices() or jax.devices()[:2]"
-    if isinstance(devices, str | bytes | jax.Device) or not hasattr(devices, "__iter__"):
-        check_instance("devices", devices, (list, tuple), hint=hint)
-    listed = list(devices)
-    if not listed:
-        raise ValueError(
-            f"devices = {devices!r} is not allowed: devices must hold at least one jax.Device "
-            f"({hint}), or be None for all devices"
-        )
-    for i, device in enumerate(listed):
-        check_instance(f"devices[{i}]", device, jax.Device, hint=hint)
-    if len(set(listed)) != len(listed):
-        # One chunk per device at a time: a device given twice would get two chunks at once.
-        raise ValueError(
-            f"devices = {listed!r} is not allowed: devices must be distinct (each given once)"
-        )
-    return listed
-
-
-def _agree_on_finished(finished: dict, num_chunks: int) -> dict:
-    """In a multi-process run, use the chunks process 0 found, so all processes agree."""
-    if jax.process_count() == 1:
-        return finished
-    from jax.experimental import multihost_utils
-
-    mask = np.zeros(num_chunks, dtype=np.int32)
-    mask[list(finished)] = 1
-    mask = np.asarray(multihost_utils.broadcast_one_to_all(mask))
-    return {i: arrays for i, arrays in finished.items() if mask[i]}
-
-
-def _claim_output(out: Path, run_config: dict, fingerprint: str, is_writer: bool) -> None:
-    """Record the configuration in ``out/sweep.json``, or check it against an earlier run."""
-    record = out / "sweep.json"
-    if record.exists():
-        try:
-            previous = json.loads(record.read_text())
-        except (OSError, json.JSONDecodeError) as error:
-            raise ValueError(f"{str(record)!r} cannot be read: {error}") from None
-        if previous.get("fingerprint") != fingerprint:
-            raise ValueError(
-                f"the output folder {str(out)!r} holds a sweep with a different configuration "
-                "(system, sampler, seed, N, horizon, step, tolerances, dtype or chunk size); "
-                "use another --out or delete the folder to start afresh"
-            )
-        return
-    if out.exists() and not out.is_dir():
-        raise ValueError(f"--out {str(out)!r} is a file, not a folder")
-    if is_writer:
-        content = {"fingerprint": fingerprint, "config": _jsonable(run_config)}
-        text = json.dumps(content, indent=2) + "\n"
-        atomic_write(record, lambda file: file.write(text.encode()))
-
-
 # ------------------------------------------------------------------------------ saving, loading
 
 
-def save_sweep(out: str | Path, result: SweepResult) -> None:
-    """Write ``results.csv`` (`CSV_COLUMNS`), ``results.npz`` and ``meta.json`` to ``out``.
+def _shortest(value: float) -> str:
+    """A float in its shortest round-trip form (``0.134``, ``inf``, ``nan``)."""
+    return repr(float(value)) if math.isfinite(value) else str(float(value))
 
-    The CSV holds floats with 17 significant digits (exact round trip), ``inf`` for
-    not settled, and ``diverged`` as 0/1; ``results.npz`` adds the `RolloutResult` code and
-    the divergence time of every state.
+
+def save_sweep(out: str | Path, result: SweepResult) -> None:
+    """Write ``results.csv`` (`csv_columns`), ``results.npz`` and ``meta.json`` to ``out``.
+
+    The CSV holds floats in their shortest round-trip form (exact), ``inf`` for not settled,
+    ``nan`` for the integrals of a diverged scenario, and ``diverged`` as 0/1;
+    ``results.npz`` adds the `RolloutResult` code and the divergence time of every scenario.
     """
     out = Path(out)
     columns = result.columns()
-    table = np.column_stack([np.asarray(columns[name], dtype=np.float64) for name in CSV_COLUMNS])
+    names = list(columns)
+    table = np.column_stack([np.asarray(columns[name], dtype=np.float64) for name in names])
+    integer = {"diverged", "scenario_seed"}
+    formats = [(lambda v: str(int(v))) if name in integer else _shortest for name in names]
 
     def write_csv(file):
-        # streamed row by row into the (binary) temporary file: no copy of the whole text
-        np.savetxt(
-            file,
-            table,
-            delimiter=",",
-            header=",".join(CSV_COLUMNS),
-            comments="",
-            fmt=["%.17g"] * (len(CSV_COLUMNS) - 1) + ["%d"],
-        )
+        file.write((",".join(names) + "\n").encode())
+        lines = []
+        for row in table.tolist():
+            lines.append(",".join(f(v) for f, v in zip(formats, row, strict=True)))
+            if len(lines) == 4096:  # streamed in blocks: no copy of the whole text
+                file.write(("\n".join(lines) + "\n").encode())
+                lines = []
+        if lines:
+            file.write(("\n".join(lines) + "\n").encode())
 
     atomic_write(out / "results.csv", write_csv)
     arrays = {
@@ -742,10 +556,12 @@ def save_sweep(out: str | Path, result: SweepResult) -> None:
         "initial_errors": result.initial_errors,
         **{name: getattr(result, name) for name in _METRICS},
         "result": result.result,
+        **{f"parameter:{name}": values for name, values in result.parameters.items()},
     }
-    atomic_write(out / "results.npz", lambda file: np.savez(file, **arrays))
-    text = json.dumps(_jsonable(result.meta), indent=2) + "\n"
-    atomic_write(out / "meta.json", lambda file: file.write(text.encode()))
+    if result.scenario_seed is not None:
+        arrays["scenario_seed"] = result.scenario_seed
+    write_arrays(out / "results.npz", arrays)
+    write_json(out / "meta.json", result.meta)
 
 
 def load_sweep(out: str | Path) -> SweepResult:
@@ -755,13 +571,15 @@ def load_sweep(out: str | Path) -> SweepResult:
         meta = json.loads((out / "meta.json").read_text())
     except (OSError, json.JSONDecodeError) as error:
         raise ValueError(f"{str(out / 'meta.json')!r} cannot be read: {error}") from None
+    varied = list(meta.get("varied", []))
     if (out / "results.npz").exists():
         with np.load(out / "results.npz") as data:
             arrays = {name: data[name] for name in data.files}
-        return SweepResult(**arrays, meta=meta)
-    table = np.loadtxt(out / "results.csv", delimiter=",", skiprows=1, ndmin=2)
-    column = {name: table[:, i] for i, name in enumerate(CSV_COLUMNS)}
+        parameters = {name: arrays.pop(f"parameter:{name}") for name in varied}
+        return SweepResult(**arrays, meta=meta, parameters=parameters)
+    column = read_csv(out / "results.csv")
     diverged = column["diverged"].astype(bool)
+    seeds = column.get("scenario_seed")
     return SweepResult(
         initial_states=np.stack([column["x1_0"], column["x2_0"]], axis=-1),
         initial_errors=np.stack([column["e0"], column["edot0"]], axis=-1),
@@ -778,6 +596,8 @@ def load_sweep(out: str | Path) -> SweepResult:
             int(RolloutResult.successful._value),
         ).astype(np.int8),
         meta=meta,
+        parameters={name: column[name] for name in varied},
+        scenario_seed=None if seeds is None else seeds.astype(np.int32),
     )
 
 

@@ -39,6 +39,7 @@ import optax
 from jaxtyping import Array, ArrayLike, Float
 
 from ._closed_loop import ClosedLoop, Observation
+from ._execute import CpuWorkers, Stored, atomic_write, check_workers, split, system_fingerprint
 from ._friction import SmoothStribeckFriction, StribeckFriction
 from ._functions import AbstractSwitching, SmoothSign
 from ._integrate import Metrics, integrate, step_count
@@ -51,7 +52,6 @@ from ._params import (
     switching_gain_name,
     with_parameters,
 )
-from ._persistence import atomic_write, system_fingerprint
 from ._validation import (
     check_callable,
     check_instance,
@@ -61,7 +61,6 @@ from ._validation import (
     check_positive,
     check_real,
 )
-from ._workers import CpuWorkers, Stored, check_workers, split
 
 # ---------------------------------------------------------------------------------------------
 # Which parameters are tuned, and how each is kept inside its allowed set.

@@ -20,6 +20,7 @@ import pytest
 
 import ptsmc_jax as pj
 from ptsmc_jax import _sweep
+from ptsmc_jax._execute import ChunkStore, to_json
 from ptsmc_jax._params import with_parameters
 from ptsmc_jax._samplers import make_sampler, uniform_samples
 from ptsmc_jax.cli import main as cli_main
@@ -140,23 +141,24 @@ def test_float32_sweep_is_close_to_float64(exact_system, exact_sweep):
 
 def test_resume_after_interruption_equals_uninterrupted_run(paper_system, paper_sweep, tmp_path):
     reference_dir, reference = paper_sweep
-    real_write = _sweep._write_chunk
+    real_save = ChunkStore.save
     written = []
 
-    def write_then_crash(path, arrays):
+    def save_then_crash(store, index, start, stop, arrays):
         if len(written) == 1:
             # a crash in the middle of the second chunk's write leaves a partial temp file
+            path = store.chunk_path(index)
             (path.parent / f".{path.name}.partial.tmp").write_bytes(b"PK\x03\x04 truncated")
             raise KeyboardInterrupt
-        real_write(path, arrays)
-        written.append(path)
+        real_save(store, index, start, stop, arrays)
+        written.append(index)
 
-    _sweep._write_chunk = write_then_crash
+    ChunkStore.save = save_then_crash
     try:
         with pytest.raises(KeyboardInterrupt):
             _run_sweep(paper_system, out=tmp_path)
     finally:
-        _sweep._write_chunk = real_write
+        ChunkStore.save = real_save
     assert sorted(p.name for p in (tmp_path / "chunks").glob("chunk_*.npz")) == ["chunk_00000.npz"]
     assert not (tmp_path / "results.csv").exists()
 
@@ -297,7 +299,10 @@ def test_unstable_configuration_is_flagged_not_nan(exact_system):
     )
     assert result.diverged.any() and not result.diverged.all()
     for name, column in result.columns().items():
-        assert not np.any(np.isnan(np.asarray(column, dtype=float))), name
+        assert not np.any(np.isnan(np.asarray(column, dtype=float)[~result.diverged])), name
+    # one convention for a diverged scenario: not settled (inf), no integrals (NaN)
+    for name in ("ise", "peak_u", "chattering"):
+        assert np.all(np.isnan(getattr(result, name)[result.diverged])), name
     assert np.all(np.isinf(result.settling_time[result.diverged]))
     assert np.all(np.isfinite(result.divergence_time[result.diverged]))
     names = set(result.result_names[result.diverged])
@@ -316,7 +321,7 @@ def test_csv_and_meta_round_trip(paper_sweep):
     loaded = pj.load_sweep(out)
     _same(loaded, result)
     meta = json.loads((out / "meta.json").read_text())
-    assert meta == loaded.meta == json.loads(json.dumps(_sweep._jsonable(result.meta)))
+    assert meta == loaded.meta == json.loads(json.dumps(to_json(result.meta)))
     assert meta["predefined_bound"] == 1.0 == result.predefined_bound
     assert meta["seed"] == SEED and meta["n"] == N and meta["device_count"] == 1
     assert meta["config"]["sampler"]["sampler"] == "log-radius"

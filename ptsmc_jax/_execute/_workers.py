@@ -28,7 +28,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from ._validation import check_integer
+from .._validation import check_integer
 
 
 def available_cpus() -> list[int]:
@@ -97,7 +97,7 @@ def _serve(enable_x64: bool, read_fd: int, write_fd: int) -> None:
 # main script in every worker. ``{pin}`` is empty or ``os.sched_setaffinity(0, {cpu});``.
 _WORKER = (
     "import os, sys; sys.path[:] = {path!r}; {pin}"
-    "from ptsmc_jax._workers import _serve; _serve({x64}, {read}, {write})"
+    "from ptsmc_jax._execute._workers import _serve; _serve({x64}, {read}, {write})"
 )
 
 
