@@ -1,19 +1,33 @@
 site_name: ptsmc_jax
 site_description: Predefined-time sliding mode control with emotional neural networks, in JAX
 strict: true
+# Pages as page.html, not page/index.html: the built site then also works opened from disk
+# (file://), where a link to a folder shows a folder listing instead of its index.html.
+use_directory_urls: false
 theme:
   name: material
+  # System fonts: no request to Google Fonts, so the site is complete offline and from disk.
+  font: false
   features:
     - navigation.sections
     - content.code.copy
 markdown_extensions:
   - admonition
+  - attr_list
   - tables
   - toc:
       permalink: true
   - pymdownx.superfences
   - pymdownx.arithmatex:
       generic: true
+# KaTeX is served with the site (docs/javascripts/katex/, from the katex npm package): the
+# equations render offline, behind a firewall and from disk, with no CDN.
+extra_javascript:
+  - javascripts/katex/katex.min.js
+  - javascripts/katex/contrib/auto-render.min.js
+  - javascripts/katex-init.js
+extra_css:
+  - javascripts/katex/katex.min.css
 plugins:
   - search
   - mkdocstrings:
@@ -29,6 +43,7 @@ plugins:
             heading_level: 3
 nav:
   - Home: index.md
+  - Theory: theory.md
   - Reproducing the paper: reproduction.md
   - Equations to functions: equations.md
   - Departures from the print: departures.md

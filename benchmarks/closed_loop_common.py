@@ -1,7 +1,7 @@
 """What every hand-written implementation of the benchmark shares: constants and initial states.
 
 The closed loop is ``ptsmc_jax.paper_example("ptntsmc", "enn")``: the single-joint arm (47)
-with the friction (48)-(49) (SPEC section 1), the PT-NTSMC (7), (24)-(25) with the singular
+with the friction (48)-(49), the PT-NTSMC (7), (24)-(25) with the singular
 term saturated (10), the emotional neural network (12)-(18) on a 5 x 5 grid and its adaptive
 laws (34)-(37) with the Lyapunov-consistent sign of (35), ``xd = sin(pi t / 3)``, explicit
 Euler with a fixed step. The constants below are written out the way a researcher would
@@ -49,7 +49,7 @@ class PaperConstants:
     lambda2: float = 5000.0
     lambda3: float = 0.1
     lambda4: float = 0.1
-    # Metrics (SPEC section 7) and divergence.
+    # Metrics (docs: Theory, the metrics) and divergence.
     tolerance: float = 1e-2
     state_bound: float = 1e8
 
@@ -89,7 +89,8 @@ def initial_states(n: int, seed: int = 0, half_width=(0.5, 1.0)) -> np.ndarray:
 
 
 def finalise_exit_time(exit_time: np.ndarray, t1: float, dt: float) -> np.ndarray:
-    """The toolkit's settling/reaching time from the running "last exit" time (SPEC section 7).
+    """The toolkit's settling/reaching time from the running "last exit" time
+    (docs: Theory, the metrics).
 
     ``exit_time`` is ``t_k + dt`` of the last sample ``k`` outside the band (``t0`` if none);
     a trajectory still outside at ``t1`` has not settled (``inf``).

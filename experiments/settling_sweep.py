@@ -6,8 +6,8 @@ arm with friction, from initial tracking errors ``(e(0), e'(0))`` whose size is 
 over ``[radius_min, radius_max)`` (`LogRadiusSampler`), and writes
 
 - ``docs/figures/settling_sweep.png``: settling time of e against ``|(e(0), e'(0))|`` for the
-  four controllers, the bound ``T1 + T2`` and the sliding-phase closed form of SPEC section 2
-  over twelve decades;
+  four controllers, the bound ``T1 + T2`` and the sliding-phase closed form of
+  the predefined-time law (Theory page) over twelve decades;
 - ``docs/figures/settling_sweep.json``: this configuration, the per-decade table and each
   sweep's meta summary;
 - the table between the ``settling-table`` markers of ``docs/sweeps.md``;
@@ -224,7 +224,7 @@ def figure(results: dict[str, pt.SweepResult], config: SettlingSweepConfig) -> N
         alpha=float(surface.alpha),
         beta=float(surface.beta),
         ax=ax,
-        label="closed form on s = 0: $t^*(|e(0)|)$, SPEC 2",
+        label="closed form on s = 0: $t^*(|e(0)|)$ (Lemma 1)",
     )
     # The sweeps measure entry into the band |e| < tolerance, which on s = 0 takes
     # t*(e0) - t*(tolerance): the curve the PT-NTSMC's largest errors approach.

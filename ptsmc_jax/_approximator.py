@@ -99,12 +99,28 @@ class EmotionalNN(AbstractApproximator):
     ) -> "EmotionalNN":
         """An ENN with centres on a regular grid over the box ``[lower, upper]``.
 
-        ``lower`` and ``upper`` are finite corners with ``upper > lower`` elementwise and
-        ``nodes_per_dim`` an int ``>= 1``. ``width`` defaults to the smallest grid spacing,
-        so neighbouring nodes overlap at ``exp(-1)`` along the most finely spaced axis (and
-        less along the others). The amygdala weights start at
-        ``initial_weight`` (finite; a scalar or one value per node), the orbitofrontal weights
-        at zero.
+        The ``nodes_per_dim ** n`` centres ``gamma_i`` of (12) are the points of the grid
+        (``n`` the length of the corners, the size of the network input ``delta``), all with
+        the same width ``b_i``.
+
+        Args:
+            lower: The lower corner of the box, finite.
+            upper: The upper corner, finite, ``upper > lower`` elementwise.
+            nodes_per_dim: Nodes along each axis, an int ``>= 1``.
+            width: The width ``b`` of every node. ``None``: the smallest grid spacing, so
+                neighbouring nodes overlap at ``exp(-1)`` along the most finely spaced axis
+                (and less along the others).
+            initial_weight: The initial amygdala weights ``V`` (finite; a scalar or one value
+                per node). The orbitofrontal weights ``W`` start at zero.
+
+        Returns:
+            The [EmotionalNN][ptsmc_jax.EmotionalNN], to be adapted by
+                [enn_adaptation][ptsmc_jax.enn_adaptation] inside a
+                [ClosedLoop][ptsmc_jax.ClosedLoop].
+
+        Raises:
+            ValueError: For corners of different lengths, ``upper <= lower`` somewhere, or a
+                value not allowed (named in the message).
         """
         check_finite("initial_weight", initial_weight)
         centres, spacing = _grid(lower, upper, nodes_per_dim)

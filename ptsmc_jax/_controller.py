@@ -155,9 +155,36 @@ def ptntsmc(
 ) -> SlidingModeController:
     """The predefined-time non-singular terminal SMC, surface (7), control (24)-(25), sat (10).
 
-    Defaults: ``T1 = T2 = 0.5`` and ``eta1 = eta2 = 0.2`` as in the paper; ``alpha = beta = 1``
-    (the print's slip in (7) then does not matter); ``K = 30`` above the friction bound
-    ``1/I = 22.2`` of the arm; ``h = 50`` (see docs/defaults.md for the measurements).
+        s = e' + phi(e; T1, eta1)                                                  (7)
+        u = (1/g) [ xd'' - fhat - sat_h(c1 e' |e|^(-eta1)) - c2 |e|^(eta1) e'
+                    - phi(s; T2, eta2) - K sign(s) ]                               (24)
+
+    With an exact model and no disturbance ``e`` settles within ``T1 + T2`` from any initial
+    state (see the Theory page of the docs, sections "The controller (24) = (11) + (25)" and
+    "The predefined bound T1 + T2"). The defaults follow the paper where it gives a value; the
+    docs' Defaults page gives the reasons and measurements for the others.
+
+    Args:
+        T1: Predefined time of the sliding phase [s]: on ``s = 0``, ``e`` reaches 0 within it.
+        T2: Predefined time of the reaching phase [s]: ``s`` reaches 0 within it.
+        eta1: Exponent ``0 < eta1 < 1`` of the surface's law (7).
+        eta2: Exponent ``0 < eta2 < 1`` of the reaching law (25).
+        alpha: Coefficient ``alpha > 0`` of the low power of the law of Lemma 1.
+        beta: Coefficient ``beta > 0`` of its high power. With ``alpha = beta`` the print's
+            slip in (7) does not matter.
+        K: Switching gain of (25); must exceed the bound on approximation error plus
+            disturbance, (39)-(40). The default is above the friction bound ``1/I = 22.2`` of
+            the paper's arm.
+        h: Bound of the saturation (10) of the singular term.
+        switching: The switching function in ``K sign(s)``: ``None`` gives
+            [HardSign][ptsmc_jax.HardSign]; [SmoothSign][ptsmc_jax.SmoothSign] for
+            gradient-based tuning.
+
+    Returns:
+        A [SlidingModeController][ptsmc_jax.SlidingModeController] with a
+            [PredefinedTimeSurface][ptsmc_jax.PredefinedTimeSurface] and a
+            [PredefinedTimeReachingLaw][ptsmc_jax.PredefinedTimeReachingLaw], its gains as
+            array leaves (vmappable, differentiable).
     """
     switching = _switching(switching)
     return SlidingModeController(
@@ -183,10 +210,36 @@ def fixed_time_smc(
     h: ArrayLike = 50.0,
     switching: AbstractSwitching | None = None,
 ) -> SlidingModeController:
-    """The fixed-time SMC baseline (50)-(51), in the consistent form of SPEC section 6.
+    """The fixed-time SMC baseline (50)-(51), in its consistent form.
 
-    Departure from the print: (51) prints ``u = -g(x)[f - x1d + ...]``; the consistent form is
-    ``u = (1/g)[xd'' - fhat - ...]``, as for (24).
+        s = e' + xi1 |e|^l1 sign(e) + xi2 |e|^l2 sign(e)                               (50)
+        u = (1/g) [ xd'' - fhat - sat_h(xi1 l1 |e|^(l1-1) e') - xi2 l2 |e|^(l2-1) e'
+                    - xi3 |s|^l3 sign(s) - xi4 |s|^l4 sign(s) - D2 sign(s) ]          (51)
+
+    ``l1``, ``l2`` are ``z1``, ``z2`` inside ``|e| < 1`` and 1 outside; ``l3``, ``l4`` likewise
+    ``v1``, ``v2`` in ``|s|`` (see the Theory page of the docs, section "The fixed-time
+    baseline (50)-(51)"). Departure from the print: (51) prints ``u = -g(x)[f - x1d + ...]``;
+    the consistent form is ``u = (1/g)[xd'' - fhat - ...]``, as for (24). The paper gives no
+    gains; the docs' Defaults page says why these.
+
+    Args:
+        xi1: Gain ``> 0`` of the low power of the surface (50).
+        xi2: Gain ``> 0`` of its high power.
+        z1: Low exponent ``0 < z1 < 1`` of the surface near ``e = 0``.
+        z2: High exponent ``z2 > 1`` of the surface near ``e = 0``.
+        xi3: Gain ``> 0`` of the low power of the reaching law (51).
+        xi4: Gain ``> 0`` of its high power.
+        v1: Low exponent ``0 < v1 < 1`` of the reaching law near ``s = 0``.
+        v2: High exponent ``v2 > 1`` of the reaching law near ``s = 0``.
+        D2: Switching gain of (51), the counterpart of ``K`` in (25), (39)-(40).
+        h: Bound of the saturation of the singular term ``xi1 l1 |e|^(l1-1) e'``.
+        switching: The switching function in ``D2 sign(s)``: ``None`` gives
+            [HardSign][ptsmc_jax.HardSign].
+
+    Returns:
+        A [SlidingModeController][ptsmc_jax.SlidingModeController] with a
+            [FixedTimeSurface][ptsmc_jax.FixedTimeSurface] and a
+            [FixedTimeReachingLaw][ptsmc_jax.FixedTimeReachingLaw].
     """
     switching = _switching(switching)
     return SlidingModeController(
@@ -205,7 +258,24 @@ def linear_smc(
     K: ArrayLike = 30.0,
     switching: AbstractSwitching | None = None,
 ) -> SlidingModeController:
-    """A conventional SMC: linear surface ``s = e' + c e``, reaching law ``k s + K sign(s)``."""
+    """A conventional SMC: linear surface ``s = e' + c e``, reaching law ``k s + K sign(s)``.
+
+    On ``s = 0``, ``e`` decays exponentially with rate ``c`` (asymptotic convergence, no
+    predefined time); a reference for the predefined-time design.
+
+    Args:
+        slope: The slope ``c > 0`` of the surface.
+        rate: The proportional rate ``k >= 0`` of the reaching law.
+        K: The switching gain ``K >= 0``; must exceed the bound on approximation error plus
+            disturbance, as in (39)-(40).
+        switching: The switching function in ``K sign(s)``: ``None`` gives
+            [HardSign][ptsmc_jax.HardSign].
+
+    Returns:
+        A [SlidingModeController][ptsmc_jax.SlidingModeController] with a
+            [LinearSurface][ptsmc_jax.LinearSurface] and a
+            [ConstantRateReachingLaw][ptsmc_jax.ConstantRateReachingLaw].
+    """
     switching = _switching(switching)
     return SlidingModeController(
         surface=LinearSurface(slope=slope),
@@ -283,12 +353,28 @@ def finite_time_smc(
 ) -> TerminalSlidingModeController:
     """A finite-time reference: the non-singular terminal SMC (Feng, Yu, Man 2002).
 
-    ``s = e + (1/beta) |e'|^(p/q) sign(e')`` with reaching law ``rate * s + K sign(s)``; see
-    `TerminalSlidingModeController`. Defaults (docs/sweeps.md): ``p/q = 5/3``, the textbook
-    choice in the middle of (1, 2); ``beta = 10`` puts the sliding-phase settling time of the
-    paper's initial error ``e(0) = pi/6`` at about 0.5 s, comparable to ``T1 = 0.5`` of the
-    PT-NTSMC; ``K = 30`` and ``rate = 10`` as in `linear_smc` (``K`` above the friction bound
-    ``1/I = 22.2`` of the arm).
+    ``s = e + (1/beta) |e'|^(p/q) sign(e')`` with reaching law ``rate * s + K sign(s)``; on
+    ``s = 0``, ``e`` reaches 0 at ``|e(0)|^(1 - q/p) / (beta^(q/p) (1 - q/p))``, a time that
+    grows with the initial error (see the Theory page of the docs, section "Other reference
+    controllers"). Defaults (docs/sweeps.md): ``p/q = 5/3``, the textbook choice in the
+    middle of (1, 2); ``beta = 10`` puts the sliding-phase settling time of the paper's initial
+    error ``e(0) = pi/6`` at about 0.5 s, comparable to ``T1 = 0.5`` of the PT-NTSMC;
+    ``K = 30`` and ``rate = 10`` as in [linear_smc][ptsmc_jax.linear_smc] (``K`` above the
+    friction bound ``1/I = 22.2`` of the arm).
+
+    Args:
+        beta: The gain ``beta > 0`` of the surface.
+        p: Numerator of the surface's exponent ``p/q``, with ``1 < p/q < 2``.
+        q: Denominator of the exponent. Only the ratio matters (signed powers).
+        rate: The proportional rate ``>= 0`` of the reaching law.
+        K: The switching gain ``>= 0``; must exceed the bound on approximation error plus
+            disturbance.
+        switching: The switching function in ``K sign(s)``: ``None`` gives
+            [HardSign][ptsmc_jax.HardSign].
+
+    Returns:
+        A [TerminalSlidingModeController][ptsmc_jax.TerminalSlidingModeController] with a
+            [ConstantRateReachingLaw][ptsmc_jax.ConstantRateReachingLaw].
     """
     switching = _switching(switching)
     return TerminalSlidingModeController(

@@ -1,4 +1,8 @@
-"""Metrics of SPEC section 7 from sampled signals, with the same fold as the online rollout."""
+"""The metrics from sampled signals, with the same fold as the online rollout.
+
+Settling and reaching times, ISE/IAE/ITAE, effort, chattering and peak: see the Theory page of
+the docs, section "The metrics".
+"""
 
 import jax
 import jax.numpy as jnp

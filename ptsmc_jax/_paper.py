@@ -74,10 +74,31 @@ def paper_example(
 ) -> ClosedLoop:
     """The closed loop of section IV: arm (47), friction (48)-(49), ``xd = sin(pi t / 3)``.
 
-    ``controller`` is ``"ptntsmc"`` (24), ``"fixed_time"`` (50)-(51), ``"finite_time"``
-    (non-singular terminal SMC) or ``"linear"``;
-    ``approximator`` is ``"enn"`` (12)-(18), ``"rbf"``, ``"exact"`` (``fhat = f``) or
-    ``"none"`` (``fhat = 0``). ``friction=False`` removes the disturbance.
+    Every part has its default (the docs' Defaults page says why); start it from
+    ``PAPER_INITIAL_STATE``, ``x(0) = (pi/6, 0)``. The equations are on the Theory page of the
+    docs, section "The paper's arm (47)-(49)".
+
+    Args:
+        controller: ``"ptntsmc"`` (24), [ptntsmc][ptsmc_jax.ptntsmc]; ``"fixed_time"``
+            (50)-(51), [fixed_time_smc][ptsmc_jax.fixed_time_smc]; ``"finite_time"`` (the
+            non-singular terminal SMC), [finite_time_smc][ptsmc_jax.finite_time_smc]; or
+            ``"linear"``, [linear_smc][ptsmc_jax.linear_smc].
+        approximator: ``"enn"``, the emotional network (12)-(18) on a 5 x 5 grid with its
+            adaptive laws (34)-(37) ([EmotionalNN][ptsmc_jax.EmotionalNN],
+            [enn_adaptation][ptsmc_jax.enn_adaptation]); ``"rbf"``, a plain RBF network
+            ([RBFNetwork][ptsmc_jax.RBFNetwork]); ``"exact"``, ``fhat = f``
+            ([ExactModel][ptsmc_jax.ExactModel]); or ``"none"``, ``fhat = 0``
+            ([ZeroApproximator][ptsmc_jax.ZeroApproximator]).
+        friction: ``False`` removes the friction (48)-(49), the arm's only disturbance.
+
+    Returns:
+        A [ClosedLoop][ptsmc_jax.ClosedLoop] of the [SingleJointArm][ptsmc_jax.SingleJointArm],
+            the controller, the approximator with its adaptation and the
+            [SinusoidalReference][ptsmc_jax.SinusoidalReference], ready for
+            [simulate][ptsmc_jax.simulate].
+
+    Raises:
+        ValueError: For a ``controller`` or ``approximator`` name not listed above.
     """
     check_bool("friction", friction)
     plant = SingleJointArm(friction=StribeckFriction() if friction else NoFriction())

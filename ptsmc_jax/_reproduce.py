@@ -26,7 +26,8 @@ LABELS = {"ptntsmc": "PT-NTSMC (24)", "fixed_time": "fixed-time SMC (51)"}
 class ReproduceConfig:
     """Everything `reproduce` runs; saved into ``summary.json``.
 
-    ``tolerance`` is the band of the settling and reaching times (SPEC section 7).
+    ``tolerance`` is the band of the settling and reaching times (see the Theory page of the
+    docs, section "The metrics").
     ``residual_tolerance`` is a second, wider band for ``s`` shown in figure 4: with the ENN
     and the friction's jumps at velocity reversals, ``s`` converges to a residual set (42)
     rather than to 0, and leaves a 0.01 band briefly at each reversal (t = 1.5 s, 4.5 s).

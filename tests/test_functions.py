@@ -1,7 +1,7 @@
 """Elementary nonlinearities and the control law at the singular points e = 0 and s = 0.
 
-SPEC section 3: ``|e|^(-eta)`` at ``e = 0`` must give neither inf nor NaN, in values or in
-gradients, and ``d/d eta |e|^(1-eta)`` must stay finite at ``e = 0``.
+The saturation of (10) (docs: Theory): ``|e|^(-eta)`` at ``e = 0`` must give neither inf nor
+NaN, in values or in gradients, and ``d/d eta |e|^(1-eta)`` must stay finite at ``e = 0``.
 """
 
 import equinox as eqx

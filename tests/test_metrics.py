@@ -1,4 +1,4 @@
-"""Metrics of SPEC section 7 (online and from signals) and divergence flags."""
+"""The metrics of the Theory page (online and from signals) and divergence flags."""
 
 import equinox as eqx
 import jax

@@ -30,7 +30,7 @@ def model_based_box():
 
 
 def test_model_based_loop_settles_within_predefined_bound(model_based_box):
-    # SPEC section 4: with fhat = f and psi = 0, s' = -phi(s; T2) - K sign(s), so s reaches 0
+    # The bound of (24): with fhat = f and psi = 0, s' = -phi(s; T2) - K sign(s), so s reaches 0
     # before T2 and then e before T1: e settles before T1 + T2 from every initial state.
     system, x0s, responses = model_based_box
     assert bool(jnp.all(responses.successful))
@@ -39,7 +39,7 @@ def test_model_based_loop_settles_within_predefined_bound(model_based_box):
     assert np.all(np.isfinite(settling)) and np.all(np.isfinite(reaching))
     assert np.all(settling <= PREDEFINED_BOUND), x0s[np.argmax(settling)]
     # In order: s reaches its band no later than z' = -phi(z; T2) would from s(0) (the
-    # extra -K sign(s) only speeds it up; SPEC section 2 closed form), so before T2; then e
+    # extra -K sign(s) only speeds it up; closed form of Lemma 1), so before T2; then e
     # enters its band within T1 (two steps for the metric's sampling).
     surface, law = system.controller.surface, system.controller.reaching_law
     reference = system.reference(0.0)
