@@ -39,9 +39,12 @@ class StribeckFriction(AbstractFriction):
         psi_d = sigma(x2) Fc(x2) + (1 - sigma(x2)) Fs(x2),  sigma = 1 if |x2| >= De else 0
         Fc(x2) = Fc_bar exp(-decay |x2|) sign(x2),   Fs(x2) = Fs_bar sign(x2)
 
-    Departure from the print: the paper prints ``Fc = 0.6 exp(-3.5 |x2| sign(x2))``, which grows
-    without bound for ``x2 < 0`` and contradicts its own bound 0.6; the exponent here is
-    ``-decay |x2|`` (SPEC section 1). ``printed=True`` gives the printed form.
+    Departure from the print: the paper prints ``Fc = 0.6 exp(-3.5 |x2| sign(x2))`` with no
+    outer ``sign(x2)``, which grows without bound for ``x2 < 0`` and contradicts its own bound
+    0.6; the exponent here is ``-decay |x2|`` and the sign is outside (docs/theory.md,
+    docs/departures.md). ``printed=True`` gives the literal print in the Coulomb branch
+    (``|x2| >= De``): ``Fc_bar exp(-decay |x2| sign(x2))``, positive for either sign of ``x2``
+    (``+0.6 exp(3.5) = 19.87`` at ``x2 = -1``); the static branch is unchanged.
     """
 
     coulomb: Array = eqx.field(converter=real_array("coulomb"), default=0.6)
@@ -60,8 +63,10 @@ class StribeckFriction(AbstractFriction):
     def __call__(self, velocity: ArrayLike) -> Array:
         """Return ``psi_d(x2)`` of (48)."""
         v = jnp.asarray(velocity)
-        exponent = -self.decay * (jnp.abs(v) * jnp.sign(v) if self.printed else jnp.abs(v))
-        coulomb = self.coulomb * jnp.exp(exponent) * jnp.sign(v)
+        if self.printed:  # the literal (48): exp(-decay |x2| sign(x2)), no outer sign
+            coulomb = self.coulomb * jnp.exp(-self.decay * jnp.abs(v) * jnp.sign(v))
+        else:
+            coulomb = self.coulomb * jnp.exp(-self.decay * jnp.abs(v)) * jnp.sign(v)
         static = self.static * jnp.sign(v)
         return jnp.where(jnp.abs(v) >= self.threshold, coulomb, static)
 

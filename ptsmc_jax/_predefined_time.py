@@ -73,9 +73,17 @@ def predefined_time_settling_time(
     Derivation: ``V = z^2/2`` gives ``V' = -k (alpha V^(1-eta/2) + beta V^(1+eta/2))``; with
     ``w = V^(eta/2)``, ``w' = -(eta k / 2)(alpha + beta w^2)``, which integrates to the arctan.
     The supremum over all ``z0`` is ``T`` itself, the predefined time.
+
+    ``(z0^2/2)^(eta/2)`` is evaluated as ``2^(-eta/2) |z0|^eta``, never forming ``z0^2``, which
+    would underflow to 0 for ``|z0| < 1e-154`` (float64) or ``1e-19`` (float32) and overflow to
+    ``inf`` (giving exactly ``T``) for ``|z0| > 1e19`` in float32. With Python numbers as
+    parameters the result has the dtype of ``z0`` (integers: the default float).
     """
     _check(T, eta, alpha, beta)
     real_array("z0")(z0)  # only the check: z0 must be real numbers (inf gives T)
-    V0 = 0.5 * jnp.square(jnp.asarray(z0))
+    z0 = jnp.asarray(z0)
+    if not jnp.issubdtype(z0.dtype, jnp.floating):
+        z0 = z0.astype(jnp.result_type(float))
+    w0 = 2.0 ** (-jnp.asarray(eta) / 2) * abs_power(z0, eta)
     ratio = jnp.sqrt(jnp.asarray(beta) / jnp.asarray(alpha))
-    return jnp.asarray(2 * T / jnp.pi) * jnp.arctan(ratio * abs_power(V0, jnp.asarray(eta) / 2))
+    return jnp.asarray(2 * T / jnp.pi) * jnp.arctan(ratio * w0)

@@ -9,7 +9,12 @@ from ._approximator import AbstractApproximator
 from ._closed_loop import ClosedLoop
 from ._custom_types import BoxCorner
 from ._integrate import Metrics, RolloutResult, step_count
-from ._validation import check_instance, check_state
+from ._validation import (
+    check_float_dtype,
+    check_instance,
+    check_state,
+    warn_if_implicit_float32,
+)
 
 
 class Response(eqx.Module):
@@ -103,22 +108,53 @@ def simulate(
 ) -> Response:
     """Simulate the closed loop (5)+(24)+(34)-(37) from the plant state ``x0`` over ``[t0, t1]``.
 
-    Fixed step ``dt`` with a diffrax ``solver`` (``diffrax.Euler()`` by default; any explicit
-    diffrax solver works). The step is fixed because the switching term makes the vector field
-    discontinuous on ``s = 0`` (see the `integrate` docs). ``save_every`` thins the saved
-    samples (``None``: only the end), ``tolerance`` is the band of the settling time of ``e``
-    and ``sliding_tolerance`` that of the reaching time of ``s`` (default: the same),
-    ``state_bound`` the magnitude beyond which the rollout is declared diverged.
-    ``throw=True`` raises if the rollout diverged; with ``throw=False`` the ``result`` and
-    ``metrics.divergence_time`` of the response say so (use it under ``vmap``).
+    The step is fixed because the switching term ``K sign(s)`` makes the vector field
+    discontinuous on ``s = 0`` (see [integrate][ptsmc_jax.integrate]). Compiled once per
+    ``system`` structure and set of options: new gains or a new ``x0`` of the same shape reuse
+    the compiled rollout. Warns once per process if ``jax_enable_x64`` is off (float32).
 
-    Compiled once per ``system`` structure and set of options: new gains or a new ``x0`` of the
-    same shape reuse the compiled rollout.
+    Args:
+        system: The closed loop (plant, controller, approximator, adaptation, reference), e.g.
+            from [paper_example][ptsmc_jax.paper_example]; see
+            [ClosedLoop][ptsmc_jax.ClosedLoop].
+        x0: The initial plant state ``(x1, x2)``. The approximator starts from the parameters
+            held in ``system``.
+        t0: Start time [s].
+        t1: End time [s]; ``(t1 - t0) / dt`` must be a whole number of steps.
+        dt: The fixed step [s].
+        solver: A diffrax solver whose ``step`` advances the state; ``None`` gives
+            ``diffrax.Euler()``. Any explicit diffrax solver works.
+        save_every: Save every ``save_every``-th step (and the end); ``None`` saves only the
+            end, so memory does not grow with the horizon. The metrics are computed at every
+            step either way.
+        tolerance: The band ``epsilon`` of the settling time of ``e``.
+        sliding_tolerance: The band of the reaching time of ``s``; ``None``: ``tolerance``.
+        state_bound: The magnitude of a state component beyond which the rollout is declared
+            diverged.
+        checkpoint: Rematerialise the steps in reverse mode (bounded memory for gradients
+            through long horizons; see [integrate][ptsmc_jax.integrate]).
+        throw: Raise if the rollout diverged. With ``False`` the response's ``result`` and
+            ``metrics.divergence_time`` say so instead (what a ``vmap`` over states needs).
+
+    Returns:
+        The time response, a [Response][ptsmc_jax.Response] with the saved states, reference,
+            error, sliding variable, inputs, the estimate ``fhat`` and the approximator's
+            parameters over time, the [Metrics][ptsmc_jax.Metrics] of the whole rollout (see
+            the Theory page of the docs, section "The metrics") and its
+            [RolloutResult][ptsmc_jax.RolloutResult].
+
+    Raises:
+        ValueError: For an argument that is not allowed (named in the message), or a
+            ``system`` built before ``jax_enable_x64`` changed (its arrays of the other float
+            width).
     """
     check_instance("system", system, ClosedLoop, hint='e.g. paper_example("ptntsmc")')
+    warn_if_implicit_float32()
+    check_float_dtype("system", system)  # built before jax_enable_x64 changed?
     check_state("x0", x0, (2,))
     system.controller.check_scalar_gains()  # here, outside jit, the message shows the values
     step_count(t0, t1, dt)  # t0, t1, dt: finite real numbers, dt > 0, (t1 - t0) / dt steps
+    system.check_rollout(float(dt))  # a sample period must be a multiple of dt
     solver = diffrax.Euler() if solver is None else solver
     check_instance(
         "solver", solver, diffrax.AbstractSolver, hint="e.g. diffrax.Euler() or diffrax.Heun()"

@@ -7,12 +7,18 @@ numerically instead (see ``RolloutResult``).
 """
 
 import math
+import warnings
 from collections.abc import Callable
 from typing import Any
 
 import jax
 import numpy as np
 from jax.core import Tracer
+
+
+class InputTypeError(TypeError):
+    """The ``TypeError`` of `check_instance` and `check_callable`: an argument of the wrong
+    kind (the command line turns it into a one-line message and exit code 2)."""
 
 
 def _concrete(name: str, value) -> np.ndarray | None:
@@ -95,7 +101,7 @@ def check_instance(name: str, value, allowed: type | tuple[type, ...], *, hint: 
     classes = allowed if isinstance(allowed, tuple) else (allowed,)
     # (the last component: jax.Array's __name__ is "jaxlib._jax.Array")
     names = " or ".join(cls.__name__.rsplit(".", 1)[-1] for cls in classes)
-    raise TypeError(
+    raise InputTypeError(
         f"{name} = {_short_repr(value)} is not allowed: {name} must be an instance of {names}"
         + (f" ({hint})" if hint else "")
         + f", not {type(value).__name__}"
@@ -108,6 +114,17 @@ def check_state(name: str, value, shape: tuple[int, ...]) -> None:
         if value.shape != shape:
             raise ValueError(f"{name} has shape {value.shape}; expected shape {shape}")
         return
+    kind = value.dtype.kind if isinstance(value, jax.Array) else None
+    if kind is None and not isinstance(value, str | bytes):
+        try:
+            kind = np.asarray(value).dtype.kind
+        except (TypeError, ValueError):  # e.g. a ragged nesting
+            kind = None
+    if kind not in ("i", "u", "f"):  # not strings, bools, complex numbers, None or objects
+        raise ValueError(
+            f"{name} = {_short_repr(value)} is not allowed: {name} must be real numbers of "
+            f"shape {shape}"
+        )
     array = np.asarray(value, dtype=float)
     if array.shape != shape:
         raise ValueError(f"{name} has shape {array.shape}; expected shape {shape}")
@@ -167,7 +184,7 @@ def check_bool(name: str, value) -> None:
 def check_callable(name: str, value) -> None:
     """Raise ``TypeError`` unless ``value`` is callable."""
     if not callable(value):
-        raise TypeError(
+        raise InputTypeError(
             f"{name} = {_short_repr(value)} is not allowed: {name} must be callable, "
             f"not {type(value).__name__}"
         )
@@ -179,3 +196,55 @@ def check_integer(name: str, value, *, lower: int | None = None) -> None:
         raise ValueError(f"{name} = {value!r} is not allowed: {name} must be an integer")
     if lower is not None and value < lower:
         raise ValueError(f"{name} = {value!r} is not allowed: {name} must be >= {lower}")
+
+
+_FLOAT32_WARNED = False
+
+
+def warn_if_implicit_float32(*, stacklevel: int = 3) -> None:
+    """Once per process, a ``UserWarning`` if ``jax_enable_x64`` is off (JAX's default), so
+    that a computation does not silently run in float32.
+
+    The message starts with ``"jax_enable_x64"``: who runs in float32 on purpose silences it
+    with ``warnings.filterwarnings("ignore", message="jax_enable_x64")``. ``stacklevel`` 3
+    points the warning at the caller of the public function that calls this one.
+    """
+    global _FLOAT32_WARNED
+    if _FLOAT32_WARNED or jax.config.read("jax_enable_x64"):
+        return
+    _FLOAT32_WARNED = True
+    warnings.warn(
+        "jax_enable_x64 is off, so ptsmc_jax computes in float32 (JAX's default). For float64, "
+        "the precision the toolkit's defaults and documented results assume, call "
+        'jax.config.update("jax_enable_x64", True) at the start of the program (or set '
+        "JAX_ENABLE_X64=1), before building any module (paper_example, plants, controllers, "
+        "approximators); to run in float32 on purpose, silence this warning with "
+        'warnings.filterwarnings("ignore", message="jax_enable_x64").',
+        UserWarning,
+        stacklevel=stacklevel,
+    )
+
+
+def check_float_dtype(name: str, tree) -> None:
+    """Raise ``ValueError`` if ``tree`` (e.g. a closed loop) holds float32 arrays while the
+    default float is float64, or float64 arrays while it is float32.
+
+    The gains and weights take the default float dtype when a module is built, so such a tree
+    was built before ``jax_enable_x64`` changed; a rollout would fail deep inside with a
+    dtype mismatch of its scan carry.
+    """
+    import jax.numpy as jnp
+
+    default = np.dtype(jnp.result_type(float))
+    other = np.dtype(np.float32 if default == np.float64 else np.float64)
+    leaves = [leaf for leaf in jax.tree.leaves(tree) if isinstance(leaf, jax.Array)]
+    stale = sum(leaf.dtype == other for leaf in leaves)
+    if stale:
+        enabled = bool(jax.config.read("jax_enable_x64"))
+        raise ValueError(
+            f"{name} holds {stale} {other} array(s) while the default float is {default} "
+            f"(jax_enable_x64 is {enabled}): its modules were built before jax_enable_x64 "
+            "changed. Rebuild them after the change, or better, call "
+            f'jax.config.update("jax_enable_x64", {enabled}) once at the start of the program, '
+            "before building any module."
+        )

@@ -2,7 +2,11 @@
 
 float64 is enabled at import time, before any test module builds an equinox module: the gains
 are converted to the default float dtype when a module is constructed, and the comparisons
-against closed forms (SPEC section 2) need double precision.
+against closed forms (Lemma 1, on the Theory page docs/theory.md) need double precision.
+
+The suite runs with strict dtype promotion, so that an implicit promotion between float32 and
+float64 (or from an integer to a float) inside the package is an error rather than a silent
+change of precision.
 """
 
 import jax
@@ -10,6 +14,7 @@ import jax.random as jr
 import pytest
 
 jax.config.update("jax_enable_x64", True)
+jax.config.update("jax_numpy_dtype_promotion", "strict")
 
 
 class _KeyGenerator:

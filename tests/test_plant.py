@@ -4,6 +4,8 @@ The open-loop arm integrated by the toolkit's `integrate` is compared with scipy
 ``solve_ivp`` (an integrator nobody here wrote).
 """
 
+import math
+
 import diffrax
 import jax
 import jax.numpy as jnp
@@ -26,7 +28,8 @@ def _input(t, a, b, w):
 
 
 def _arm_numpy(t, x, u, friction):
-    """(47)-(49) transcribed in numpy from SPEC section 1, with the smooth friction variant."""
+    """(47)-(49) in numpy, (48) with its sign outside the exponential (docs/departures.md),
+    and the smooth friction variant."""
     m, length, d, g0 = 1.5, 0.3, 2.0, 10.0
     inertia = m * length**2 / 3
     if isinstance(friction, pj.NoFriction):
@@ -125,9 +128,16 @@ def test_stribeck_friction_values():
     )
     assert tree_allclose(friction(velocity), expected, rtol=1e-14, atol=0)
     assert float(jnp.max(jnp.abs(friction(jnp.linspace(-50, 50, 1001))))) <= 1.0
-    # The print's Fc = 0.6 exp(-3.5 |x2| sign(x2)) grows without bound for x2 < 0.
+    # The print's Fc = 0.6 exp(-3.5 |x2| sign(x2)), with no outer sign(x2), grows without bound
+    # for x2 < 0 and is positive on both sides: +0.6 e^3.5 = +19.87 at x2 = -1.
     printed = pj.StribeckFriction(printed=True)
-    assert float(printed(-1.0)) == pytest.approx(-0.6 * np.exp(3.5), rel=1e-14)
+    assert float(printed(-1.0)) == pytest.approx(0.6 * math.exp(3.5), rel=1e-14)
+    assert float(printed(-1.0)) == pytest.approx(19.8692, abs=1e-4)
+    assert float(printed(1.0)) == pytest.approx(0.6 * math.exp(-3.5), rel=1e-14)
+    # The static branch |x2| < De = 0.025 is (49) unchanged: Fs_bar sign(x2).
+    assert tree_allclose(
+        printed(jnp.array([-0.01, 0.0, 0.01])), jnp.array([-1.0, 0.0, 1.0]), rtol=0, atol=0
+    )
     assert float(printed.bound()) == np.inf
 
 

@@ -1,9 +1,11 @@
-"""The predefined-time law of Lemma 1 (SPEC section 2) against its closed form.
+"""The predefined-time law of Lemma 1 (docs/theory.md) against its closed form.
 
 ``z' = -phi(z)`` reaches 0 at exactly ``t*(z0) = (2T/pi) arctan(sqrt(beta/alpha)
 (z0^2/2)^(eta/2))``, for every ``z0``. This is the sharpest test of the toolkit: the
 law, the rollout engine and its settling-time metric must reproduce it step for step.
 """
+
+import math
 
 import diffrax
 import jax
@@ -33,7 +35,7 @@ HORIZON = max(T for T, *_ in PARAMETER_SETS)
 
 
 def _phi_numpy(z, T, eta, alpha, beta):
-    """Lemma 1's law transcribed from SPEC section 2, independently of the package."""
+    """Lemma 1's law transcribed from docs/theory.md, independently of the package."""
     k = np.pi / (eta * T * np.sqrt(alpha * beta))
     magnitude = alpha * 0.5 ** (1 - eta / 2) * np.abs(z) ** (1 - eta) + beta * 0.5 ** (
         1 + eta / 2
@@ -182,3 +184,60 @@ def test_law_broadcasts_over_parameters():
         T_i, z_np = float(T[i, 0]), np.asarray(z)
         expected = 2 * T_i / np.pi * np.arctan(np.sqrt(0.5 / 1.5) * (z_np**2 / 2) ** 0.15)
         assert tree_allclose(times[i], jnp.asarray(expected), rtol=1e-14, atol=0)
+
+
+def _settling_time_by_logs(z0: float, T: float, eta: float, alpha: float, beta: float) -> float:
+    """``t*(z0)`` in Python floats through logs: ``(z0^2/2)^(eta/2) = exp(eta log|z0| -
+    (eta/2) log 2)``, so no power of ``z0`` is ever formed (exact for any finite ``z0 != 0``)."""
+    w0 = math.exp(eta * math.log(abs(z0)) - eta / 2 * math.log(2.0))
+    return 2 * T / math.pi * math.atan(math.sqrt(beta / alpha) * w0)
+
+
+Z0_BY_DTYPE = {
+    # float64: z0^2 underflows below 1e-154 (t* was 0; it is about 3e-33 s at 1e-160).
+    np.float64: [1e-300, 1e-200, 1e-160, 1e-100, 1.0, 1e10, 1e50, 1e100, 1e300],
+    # float32: z0^2 underflows below 1e-19 and overflows above 1e19 (t* was exactly T).
+    np.float32: [1e-37, 1e-30, 1e-20, 1e-10, 1.0, 1e10, 1e20, 1e30],
+}
+
+
+@pytest.mark.parametrize(
+    "dtype, float32_parameters", [(np.float64, False), (np.float32, False), (np.float32, True)]
+)
+def test_closed_form_has_no_underflow_or_overflow(dtype, float32_parameters):
+    T, eta, alpha, beta = 0.5, 0.2, 1.0, 1.0
+    rtol = 1e-13 if dtype is np.float64 else 5e-6
+    law: dict = dict(T=T, eta=eta, alpha=alpha, beta=beta)
+    if float32_parameters:
+        law = {key: np.asarray(value, dtype=np.float32) for key, value in law.items()}
+    z0 = np.asarray(Z0_BY_DTYPE[dtype], dtype=dtype)
+    times = pj.predefined_time_settling_time(z0, **law)
+    assert times.dtype == dtype
+    measured = np.asarray(times, dtype=float)
+    expected = np.array([_settling_time_by_logs(float(z), T, eta, alpha, beta) for z in z0])
+    assert np.all(measured > 0)
+    assert np.all(measured <= T)
+    np.testing.assert_allclose(measured, expected, rtol=rtol, atol=0)
+    np.testing.assert_array_equal(pj.predefined_time_settling_time(-z0, **law), times)
+    # Near T what matters is the deficit T - t* ~ 2T/(pi x): where it spans 100 ulps of T it
+    # must be resolved (not rounded to 0, which the overflow of z0^2 gave).
+    resolved = T - expected > 100 * np.finfo(dtype).eps * T
+    assert np.sum(resolved & (z0 >= 1e10)) >= 2
+    np.testing.assert_allclose(
+        T - measured[resolved],
+        T - expected[resolved],
+        rtol=1e-3 if dtype is np.float32 else 1e-12,
+        atol=4 * float(np.finfo(dtype).eps) * T,
+    )
+    if dtype is np.float32:
+        at_1e20 = pj.predefined_time_settling_time(np.float32(1e20), **law)
+        assert float(at_1e20) < T
+        assert T - float(at_1e20) == pytest.approx(
+            T - _settling_time_by_logs(1e20, T, eta, alpha, beta), rel=0.02
+        )
+
+
+def test_closed_form_at_the_print_values_is_tiny_not_zero():
+    # At |z0| = 1e-160, T = 0.5, eta = 0.2: t* = (2T/pi) 2^(-0.1) 1e-32 = 2.97e-33 s.
+    time = float(pj.predefined_time_settling_time(1e-160, T=0.5, eta=0.2, alpha=1.0, beta=1.0))
+    assert time == pytest.approx(1 / math.pi * 2**-0.1 * 1e-32, rel=1e-12, abs=0)

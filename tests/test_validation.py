@@ -3,7 +3,12 @@ named parameters round-trip through params.json."""
 
 import json
 import math
+import os
 import re
+import subprocess
+import sys
+import textwrap
+import warnings
 from typing import Any
 
 import equinox as eqx
@@ -23,6 +28,7 @@ from ptsmc_jax._params import (
 )
 from ptsmc_jax._reproduce import ReproduceConfig
 from ptsmc_jax._samplers import make_sampler
+from ptsmc_jax._validation import warn_if_implicit_float32
 
 LAW = dict(T=1.0, eta=0.2, alpha=1.0, beta=1.0)
 
@@ -122,6 +128,12 @@ def test_bad_rollout_options_raise(system, options, pattern):
         (np.zeros((2, 1)), r"x0 has shape \(2, 1\); expected shape \(2,\)"),
         ((np.nan, 0.0), r"x0 = .*nan.* is not allowed: x0 must be finite"),
         ((0.0, np.inf), r"x0 = .*inf.* is not allowed: x0 must be finite"),
+        ("ab", r"x0 = 'ab' is not allowed: x0 must be real numbers of shape \(2,\)"),
+        (("a", "b"), r"x0 = \('a', 'b'\) is not allowed: x0 must be real numbers"),
+        (None, r"x0 = None is not allowed: x0 must be real numbers"),
+        ((1j, 0.0), r"x0 = \(1j, 0\.0\) is not allowed: x0 must be real numbers"),
+        ((True, False), r"x0 = \(True, False\) is not allowed: x0 must be real numbers"),
+        ([0.1, [0.2]], r"x0 = \[0\.1, \[0\.2\]\] is not allowed: x0 must be real numbers"),
     ],
 )
 def test_bad_initial_state_raises(system, x0, pattern):
@@ -354,6 +366,14 @@ def test_grid_rejects_non_finite_box(build, name, shown):
             "ClosedLoop",
         ),
         (lambda: pj.MLPApproximator.create(key=_untyped(None)), "key", None, "Array"),
+        # (None used to pass and fail in the rollout: 'NoneType' object is not callable)
+        (lambda: pj.SingleJointArm(friction=_untyped(None)), "friction", None, "AbstractFriction"),
+        (
+            lambda: pj.SingleJointArm(friction=_untyped(pj.StribeckFriction)),
+            "friction",
+            pj.StribeckFriction,
+            "AbstractFriction",
+        ),
     ],
 )
 def test_controller_parts_of_the_wrong_type_raise(build, name, value, allowed):
@@ -801,3 +821,80 @@ def test_predefined_time_settling_time_names_z0():
         pj.predefined_time_settling_time(z0, **law),
         jax.jit(lambda z: pj.predefined_time_settling_time(z, **law))(z0),
     )
+
+
+def _run_without_x64(code: str) -> subprocess.CompletedProcess:
+    """Run ``code`` in a fresh Python with JAX's default ``jax_enable_x64 = False`` (this test
+    process has it on: conftest, and the setting is process-global)."""
+    environment = {k: v for k, v in os.environ.items() if k != "JAX_ENABLE_X64"}
+    return subprocess.run(
+        [sys.executable, "-c", textwrap.dedent(code)],
+        env=environment | {"JAX_PLATFORMS": "cpu"},
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+
+
+def test_implicit_float32_warns_once_naming_jax_enable_x64():
+    completed = _run_without_x64(
+        """
+        import warnings
+        import ptsmc_jax as pj
+        system = pj.paper_example("linear", "none")
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            for _ in range(2):
+                pj.simulate(system, pj.PAPER_INITIAL_STATE, t1=0.002, dt=1e-3)
+        found = [w for w in caught if "jax_enable_x64" in str(w.message)]
+        assert len(found) == 1, [str(w.message) for w in caught]
+        (warning,) = found
+        assert warning.category is UserWarning
+        assert warning.filename == "<string>", warning.filename  # the caller's line
+        print(warning.message)
+        """
+    )
+    assert completed.returncode == 0, completed.stderr
+    message = completed.stdout
+    assert message.startswith("jax_enable_x64 is off, so ptsmc_jax computes in float32")
+    assert 'jax.config.update("jax_enable_x64", True)' in message
+    assert "before building any module" in message
+
+
+def test_no_float32_warning_with_x64():
+    assert jax.config.read("jax_enable_x64")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        warn_if_implicit_float32()
+
+
+@pytest.mark.parametrize(
+    "build_with, run_with, stale, default",
+    [(False, True, "float32", "float64"), (True, False, "float64", "float32")],
+)
+def test_modules_built_before_x64_changed_are_refused(build_with, run_with, stale, default):
+    completed = _run_without_x64(
+        f"""
+        import warnings
+        import jax
+        import ptsmc_jax as pj
+        warnings.simplefilter("ignore")
+        jax.config.update("jax_enable_x64", {build_with})
+        system = pj.paper_example("ptntsmc")
+        jax.config.update("jax_enable_x64", {run_with})
+        try:
+            pj.simulate(system, pj.PAPER_INITIAL_STATE, t1=0.002, dt=1e-3)
+        except ValueError as error:
+            print(error)
+        jax.config.update("jax_enable_x64", {run_with})
+        rebuilt = pj.paper_example("ptntsmc")  # built after the change: runs
+        response = pj.simulate(rebuilt, pj.PAPER_INITIAL_STATE, t1=0.002, dt=1e-3)
+        assert response.states.dtype == "{default}"
+        """
+    )
+    assert completed.returncode == 0, completed.stderr
+    message = completed.stdout.strip()
+    assert message.startswith("system holds "), message
+    assert f"{stale} array(s) while the default float is {default}" in message
+    assert "its modules were built before jax_enable_x64 changed" in message
+    assert "Rebuild them" in message

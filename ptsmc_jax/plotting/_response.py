@@ -7,10 +7,6 @@ on a keyword matplotlib does not know.
 
 from collections.abc import Mapping, Sequence
 
-import matplotlib
-
-matplotlib.use("Agg")  # figures are written to files; no display is assumed
-
 import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.axes import Axes
@@ -64,10 +60,10 @@ def error_plot(
 def sliding_plot(
     response: Response, *, ax: Axes | None = None, label: str | None = None, **kwargs
 ) -> list[Line2D]:
-    """Figure 3: the sliding variable ``s`` ((7) or (50))."""
+    """Figure 3: the sliding variable ``s`` ((7) or (50)); ``s = e' + sigma(e)``, in rad/s."""
     ax = _axes(ax)
     lines = _plot(ax, response.time, response.sliding_variable, label, kwargs)
-    ax.set(xlabel="time [s]", ylabel="$s$")
+    ax.set(xlabel="time [s]", ylabel="$s$ [rad/s]")
     return lines
 
 
@@ -99,18 +95,32 @@ def weights_plot(
     return lines
 
 
+#: The default caption of `convergence_time_plot`: what a time measures, and why the time of
+#: a tight band on ``s`` can lie beyond the bounds without breaking them.
+CONVERGENCE_CAPTION = (
+    "Each time: the first sample after the last exit from the band named in the legend.\n"
+    "After reaching, s chatters in a residual set around 0 and re-leaves a tight band (e.g. "
+    "at the velocity reversals),\nso the time of a tight band on s can lie beyond the "
+    "bounds; the wider band shows when s stays near 0."
+)
+
+
 def convergence_time_plot(
     times: Mapping[str, Mapping[str, float]],
     *,
     bounds: Mapping[str, float],
     ax: Axes | None = None,
+    caption: str | None = CONVERGENCE_CAPTION,
     **kwargs,
 ):
     """Figure 4: measured convergence times per controller against the predefined bounds.
 
-    ``times`` maps a controller label to ``{"reaching of s": t, "settling of e": t, ...}``;
+    ``times`` maps a controller label to ``{"reaching of s, band 0.01": t, "settling of e,
+    band 0.01": t, ...}`` (name the band in the label: the figure shows it in the legend);
     ``bounds`` maps a bound's label (e.g. ``"T2"``, ``"T1 + T2"``) to its value. Times that
-    are ``inf`` (not converged within the horizon) are drawn as hatched bars at the top.
+    are ``inf`` (not converged within the horizon) are drawn as hatched bars at the top; a
+    finite time beyond every bound says "last exit from the band" beside its value.
+    ``caption`` (default `CONVERGENCE_CAPTION`; ``None``: none) is written under the axes.
     """
     ax = _axes(ax)
     controllers = list(times)
@@ -129,6 +139,8 @@ def convergence_time_plot(
             raise TypeError(f"unknown bar keyword: {error}") from None
         for bar, value in zip(bars, values, strict=True):
             text = f"{value:.3f} s" if np.isfinite(value) else "not within horizon"
+            if np.isfinite(value) and bounds and value > max(bounds.values()):
+                text += "\nlast exit\nfrom the band"
             if not np.isfinite(value):
                 bar.set_hatch("//")
             ax.annotate(
@@ -137,6 +149,7 @@ def convergence_time_plot(
                 ha="center",
                 va="bottom",
                 fontsize=8,
+                bbox={"fc": "white", "ec": "none", "alpha": 0.8, "pad": 0.5},
             )
         containers.append(bars)
     for j, (name, value) in enumerate(bounds.items()):
@@ -148,5 +161,8 @@ def convergence_time_plot(
             label=f"predefined bound {name} = {value:g} s",
         )
     ax.set_xticks(np.arange(len(controllers)), controllers)
-    ax.set(ylabel="time [s]", ylim=(0, ceiling * 1.1))
+    # Headroom above the tallest bar's note for a legend in an upper corner.
+    ax.set(ylabel="time [s]", ylim=(0, ceiling * 1.55))
+    if caption:
+        ax.set_xlabel(caption, fontsize=7, loc="left", labelpad=8)
     return containers

@@ -8,10 +8,6 @@ Same conventions as the response figures: ``thing_plot(data, *, ax=None, label=N
 
 from collections.abc import Mapping, Sequence
 
-import matplotlib
-
-matplotlib.use("Agg")  # figures are written to files; no display is assumed
-
 import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.axes import Axes
