@@ -50,7 +50,7 @@ from closed_loop_toolkit import worker_prepare, worker_result, worker_run
 
 
 class WorkerGroup:
-    """ptsmc_jax rollouts in worker processes that run together (`ptsmc_jax._workers.
+    """ptsmc_jax rollouts in worker processes that run together (`ptsmc_jax._execute._workers.
     CpuWorkers`, the mechanism ``sweep`` and ``tune`` use): one on all CPUs or pinned to the
     first, or one pinned per CPU on a slice of the states each; each its own process so that
     x64 can be off (float32).
@@ -60,7 +60,7 @@ class WorkerGroup:
     """
 
     def __init__(self, args, dtype: str, per_cpu: bool = False, pinned: bool = False):
-        from ptsmc_jax._workers import CpuWorkers
+        from ptsmc_jax._execute._workers import CpuWorkers
 
         count = len(os.sched_getaffinity(0)) if per_cpu else 1
         self.workers = CpuWorkers(count, pinned=per_cpu or pinned, enable_x64=dtype == "float64")

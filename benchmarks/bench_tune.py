@@ -14,7 +14,7 @@ process so that peak memory is its own:
 It reports compile time (``lower`` + ``compile``, wall and CPU), the wall time of one call
 after a warm-up call, XLA's temporary buffer size and the process's peak resident memory.
 Then, in one process, the best of ``--rounds`` interleaved calls of forward, reverse, forward
-mode, the loss with the metrics of SPEC section 7 (``evaluate_gains``) and the rollout
+mode, the loss with the metrics (``evaluate_gains``) and the rollout
 ``simulate`` and ``sweep`` run (``ClosedLoop.rollout`` with its metrics, vmapped), and their
 ratios to the forward rollout: interleaving lets load from other processes hit every mode
 alike. With
@@ -176,11 +176,12 @@ def _interleaved(args) -> dict:
     import diffrax
     import equinox as eqx
     import jax
+    import jax.numpy as jnp
 
     import ptsmc_jax as pt
-    from ptsmc_jax._sweep import _Options, _rollout_metrics
+    from ptsmc_jax._execute import Workers
+    from ptsmc_jax._sweep import RolloutOptions, SweepEvaluation
     from ptsmc_jax._tune import _loss_and_gradient, _loss_value, _per_state
-    from ptsmc_jax._workers import CpuWorkers
 
     system, u0, states, spec, epsilon, smoothing, _ = _setup(args)
     calls = {}
@@ -202,7 +203,7 @@ def _interleaved(args) -> dict:
         calls[mode] = lambda compiled=compiled, operands=operands: jax.block_until_ready(
             compiled(*operands)
         )
-    # The loss with the metrics of SPEC section 7 at every step (`evaluate_gains`, what
+    # The loss with the metrics at every step (`evaluate_gains`, what
     # `tune` reports for the held-out states).
     surrogate = pt.smooth_surrogate(system, epsilon, smoothing)
     pt.evaluate_gains(surrogate, states, t1=args.t1, dt=args.dt)
@@ -210,14 +211,21 @@ def _interleaved(args) -> dict:
         pt.evaluate_gains(surrogate, states, t1=args.t1, dt=args.dt).loss
     )
     # What `simulate` and `sweep` run: `ClosedLoop.rollout` with its metrics, vmapped.
-    options = _Options(0.0, args.t1, args.dt, diffrax.Euler(), 1e-2, None, 1e8)
-    sweep_rollout = jax.jit(jax.vmap(lambda x: _rollout_metrics(surrogate, x, options)))
+    options = RolloutOptions(0.0, args.t1, args.dt, diffrax.Euler(), 1e-2, None, 1e8)
+    evaluation = SweepEvaluation(surrogate, options, "state", False)
+    no_parameters: dict = {}
+    sweep_rollout = jax.jit(
+        lambda x: evaluation(
+            None, {"points": x, "parameters": no_parameters, "seeds": jnp.zeros(x.shape[:1], int)}
+        )
+    )
     jax.block_until_ready(sweep_rollout(states))
     calls["sweep rollout"] = lambda: jax.block_until_ready(sweep_rollout(states))
     with contextlib.ExitStack() as stack:
         if args.workers:
-            workers = stack.enter_context(CpuWorkers(args.workers))
-            operands = (u0, epsilon, smoothing, system, states, spec, workers)
+            workers = stack.enter_context(Workers(args.workers))
+            # the compiled evaluations are kept across calls, as tune keeps them over its steps
+            operands = (u0, epsilon, smoothing, system, states, spec, workers, None, {})
             label = f"{args.workers} workers"
             calls[f"forward, {label}"] = lambda: _per_state("loss", *operands)
             calls[f"reverse, {label}"] = lambda: _loss_and_gradient(*operands)
@@ -231,7 +239,9 @@ def _interleaved(args) -> dict:
                 best[mode] = min(best[mode], time.perf_counter() - start)
         worker_rss = []
         if args.workers:
-            usage = workers.map(resource.getrusage, [(resource.RUSAGE_SELF,)] * args.workers)
+            assert workers.pool is not None
+            shares = [(resource.RUSAGE_SELF,)] * args.workers
+            usage = workers.pool.map(resource.getrusage, shares)
             worker_rss = [entry.ru_maxrss / 1024 for entry in usage]
     result = {
         "best_seconds": best,

@@ -1,6 +1,6 @@
 """The benchmark's closed loop with ptsmc_jax: `integrate` over the toolkit's `ClosedLoop`, vmapped.
 
-This is the rollout ``ptsmc_jax.sweep`` runs on each chunk (``_sweep._rollout_metrics``;
+This is the rollout ``ptsmc_jax.sweep`` runs on each chunk (``_sweep.SweepEvaluation``;
 ``ptsmc_jax.simulate`` runs it for one state with ``unroll=1``): ``integrate(
 system.vector_field, system.observe, system.initial_state(x0), ...)`` with ``save_every=None``
 (metrics online, memory independent of the horizon), ``monitor=system.monitored`` (the
@@ -118,7 +118,7 @@ class CompiledRollout:
         return self.compiled.as_text()
 
 
-# Worker-process side of bench_rollout's worker rows (`ptsmc_jax._workers.CpuWorkers` runs
+# Worker-process side of bench_rollout's worker rows (`ptsmc_jax._execute._workers.CpuWorkers` runs
 # these module-level functions; the rollout a worker compiled stays here between calls).
 _WORKER_ROLLOUT: dict[str, tuple[CompiledRollout, BatchResult]] = {}
 

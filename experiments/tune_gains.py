@@ -36,7 +36,8 @@ jax.config.update("jax_enable_x64", True)
 import matplotlib.pyplot as plt  # noqa: E402
 
 import ptsmc_jax as pt  # noqa: E402
-from ptsmc_jax._tune import _json_ready, save_tuning  # noqa: E402
+from ptsmc_jax._execute import to_json  # noqa: E402
+from ptsmc_jax._tune import save_tuning  # noqa: E402
 from ptsmc_jax.plotting import tuning_history_figure, tuning_loss_plot  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -161,7 +162,7 @@ def run(config: TuneGainsConfig) -> dict[str, dict]:
         figure = tuning_history_figure(result.history, title=f"tuning {LABELS.get(name, name)}")
         figure.savefig(figures / f"tuning_{name}.png", dpi=120)
         plt.close(figure)
-        reports[name] = _json_ready(result.report())
+        reports[name] = to_json(result.report())
         histories[name] = result.history
         print(f"{name}: {time.perf_counter() - start:.0f} s", flush=True)
 

@@ -18,6 +18,7 @@ from ._approximator import (
 from ._closed_loop import (
     ClosedLoop as ClosedLoop,
     ClosedLoopState as ClosedLoopState,
+    Held as Held,
     Observation as Observation,
 )
 from ._controller import (
@@ -29,6 +30,24 @@ from ._controller import (
     fixed_time_smc as fixed_time_smc,
     linear_smc as linear_smc,
     ptntsmc as ptntsmc,
+)
+from ._disturbance import (
+    AbstractDisturbance as AbstractDisturbance,
+    BandLimitedNoise as BandLimitedNoise,
+    DisturbanceSum as DisturbanceSum,
+    NoDisturbance as NoDisturbance,
+    RandomPiecewiseConstant as RandomPiecewiseConstant,
+    SinusoidalDisturbance as SinusoidalDisturbance,
+    StepDisturbance as StepDisturbance,
+    parse_disturbance as parse_disturbance,
+)
+from ._execute import (
+    AbstractProgress as AbstractProgress,
+    CallbackProgress as CallbackProgress,
+    Devices as Devices,
+    NoProgress as NoProgress,
+    TextProgress as TextProgress,
+    Workers as Workers,
 )
 from ._friction import (
     AbstractFriction as AbstractFriction,
@@ -45,6 +64,7 @@ from ._functions import (
     saturation as saturation,
     signed_power as signed_power,
 )
+from ._implementation import Actuator as Actuator, SampledData as SampledData
 from ._integrate import (
     Metrics as Metrics,
     Rollout as Rollout,
@@ -87,8 +107,18 @@ from ._reference import (
 from ._samplers import (
     AbstractSampler as AbstractSampler,
     BoxSampler as BoxSampler,
+    FixedState as FixedState,
     GridSampler as GridSampler,
     LogRadiusSampler as LogRadiusSampler,
+)
+from ._scenario import (
+    ParameterRange as ParameterRange,
+    ParameterSampler as ParameterSampler,
+    ScenarioSampler as ScenarioSampler,
+    leaf_paths as leaf_paths,
+    parse_range as parse_range,
+    set_leaves as set_leaves,
+    with_nominal_model as with_nominal_model,
 )
 from ._simulate import Response as Response, simulate as simulate
 from ._surface import (

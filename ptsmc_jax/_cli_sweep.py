@@ -50,7 +50,9 @@ def register(subparsers) -> None:
     parser.add_argument("--chunk", type=int, default=4096, metavar="C", help="states per chunk")
     parser.add_argument("--t1", type=float, default=2.0, metavar="T", help="horizon [s]")
     parser.add_argument("--dt", type=float, default=1e-3, metavar="DT", help="step [s]")
-    parser.add_argument("--tolerance", type=float, default=1e-2, help="band of |e| (SPEC 7)")
+    parser.add_argument(
+        "--tolerance", type=float, default=1e-2, help="band of |e| of the settling time"
+    )
     parser.add_argument(
         "--sliding-tolerance",
         type=float,

@@ -100,7 +100,10 @@ class ClosedLoop(eqx.Module):
             check_instance("model", self.model, AbstractPlant, hint="e.g. SingleJointArm()")
         if self.sampling is not None:
             check_instance("sampling", self.sampling, SampledData, hint="e.g. SampledData(1e-3)")
-        elif self.actuator.rate_limited:
+        self._check_rate_limit()
+
+    def _check_rate_limit(self) -> None:
+        if self.sampling is None and self.actuator.rate_limited:
             raise ValueError(
                 "actuator.rate_limit is not allowed without sampling: a rate limit acts between "
                 "control samples; give sampling=SampledData(period=dt) for a controller at the "
@@ -240,10 +243,14 @@ class ClosedLoop(eqx.Module):
         new = jax.tree.map(lambda a, b: jnp.where(take, a, b), sampled, waiting)
         return state._replace(held=new)
 
-    def check_step(self, dt: float) -> None:
-        """Raise ``ValueError`` unless a (concrete) sample period is a multiple of ``dt``."""
+    def check_rollout(self, dt: float) -> None:
+        """Raise ``ValueError`` unless a (concrete) sample period is a multiple of ``dt`` and
+        a rate limit comes with sampled-data control (also for a loop assembled with
+        ``eqx.tree_at``, which skips ``__check_init__``)."""
         if self.sampling is not None:
             self.sampling.check_step(dt)
+        else:
+            self._check_rate_limit()
 
     def vector_field(self, t: ArrayLike, state: ClosedLoopState, args=None) -> ClosedLoopState:
         """The closed-loop right-hand side, in diffrax's ``(t, y, args)`` convention."""

@@ -6,9 +6,9 @@ An adaptive step-size controller then rejects step after step at each sign chang
 grinds to its minimum step; error estimates of higher-order pairs are meaningless across the
 discontinuity. A fixed step is what sliding-mode practice uses, and it gives a fixed number of
 steps, so the rollout is one ``lax.scan``: memory is independent of the horizon unless states
-are saved, every metric of SPEC section 7 is accumulated online at a resolution of one step,
-and reverse-mode differentiation needs no ``diffeqsolve`` adjoint machinery. The step itself
-is any diffrax solver's ``step`` (``Euler`` by default), so the integrator stays an option.
+are saved, every metric (docs: Theory, the metrics) is accumulated online at a resolution of
+one step, and reverse-mode differentiation needs no ``diffeqsolve`` adjoint machinery. The step
+itself is any diffrax solver's ``step`` (``Euler`` by default), so the integrator stays an option.
 """
 
 import math
@@ -34,7 +34,7 @@ class RolloutResult(eqx.Enumeration):
 
 
 class Metrics(eqx.Module):
-    """Performance measures of SPEC section 7, computed online over the rollout.
+    """Performance measures (docs: Theory, the metrics), computed online over the rollout.
 
     - ``settling_time``: the time of the first sample after the last one with
       ``|e| > tolerance`` (``t0`` if ``|e|`` never leaves the band, ``inf`` if it is outside at
@@ -210,7 +210,7 @@ def integrate(
     """Integrate ``y' = vector_field(t, y, args)`` with a fixed step and online metrics.
 
     ``observe(t, y)`` returns an object with ``tracking_error``, ``sliding`` and ``control``
-    fields (an `Observation`); metrics of SPEC section 7 are accumulated from it at every
+    fields (an `Observation`); the metrics are accumulated from it at every
     step (``tolerance`` is the band of ``e``, ``sliding_tolerance`` that of ``s``, by default
     the same). ``save_every=k`` saves the state and observation at every k-th step and at ``t1``;
     ``None`` saves only the end, so memory does not grow with the horizon. A state that becomes

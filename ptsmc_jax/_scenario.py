@@ -315,14 +315,14 @@ def _stream_uniforms(seed: int, indices: np.ndarray, dims: int, stream: int) -> 
 def _latin_hypercube(dims: int, seed: int, n: int) -> np.ndarray:
     from scipy.stats import qmc
 
-    return qmc.LatinHypercube(d=dims, seed=seed).random(n)
+    return qmc.LatinHypercube(d=dims, rng=seed).random(n)
 
 
 def _sobol(dims: int, seed: int, indices: np.ndarray) -> np.ndarray:
     from scipy.stats import qmc
 
     start, stop = int(indices.min()), int(indices.max()) + 1
-    engine = qmc.Sobol(d=dims, scramble=True, seed=seed)
+    engine = qmc.Sobol(d=dims, scramble=True, rng=seed)
     if start:
         engine.fast_forward(start)
     with warnings.catch_warnings():  # balance needs n = 2^m; any n is still low-discrepancy

@@ -327,9 +327,14 @@ def sweep(
             controller's model stays nominal (`ptsmc_jax._scenario.with_nominal_model`).
         n: the number of scenarios.
         seed: the seed of the sampler (and of each scenario's own noise seed).
-        t0, t1, dt, solver, tolerance, sliding_tolerance, state_bound: the rollout's options,
-            as in `simulate` (each scenario is rolled out exactly as ``simulate(...,
-            save_every=None, throw=False)`` would).
+        t0: the start of the horizon (each scenario is rolled out exactly as ``simulate(...,
+            save_every=None, throw=False)`` would, with the options below).
+        t1: the end of the horizon.
+        dt: the fixed step.
+        solver: the diffrax solver of each step (default ``diffrax.Euler()``).
+        tolerance: the band of ``|e|`` of the settling time.
+        sliding_tolerance: the band of ``|s|`` of the reaching time (default: ``tolerance``).
+        state_bound: the magnitude beyond which a rollout is declared diverged.
         dtype: the float dtype of the rollout (default: JAX's default float; ``float32``
             casts the system's gains and the states).
         chunk_size: scenarios computed at once per device (worker): memory is bounded for any
@@ -370,7 +375,7 @@ def sweep(
     chunk_size = min(int(chunk_size), n)
     check_integer("seed", seed, lower=0)
     num_steps = step_count(t0, t1, dt)
-    system.check_step(float(dt))
+    system.check_rollout(float(dt))
     check_positive("tolerance", tolerance)
     if sliding_tolerance is not None:
         check_positive("sliding_tolerance", sliding_tolerance)
@@ -404,6 +409,11 @@ def sweep(
     )
     if any(name == "plant" or name.startswith("plant.") for name in scenarios.names):
         system = with_nominal_model(system)
+    # A range LOW = HIGH pins its leaf: set once here, not per scenario, so that pinning a leaf
+    # to its nominal value gives the nominal program and its results bit for bit.
+    ranges = () if scenarios.parameters is None else scenarios.parameters.ranges
+    pinned = {r.name: float(r.low) for r in ranges if float(r.low) == float(r.high)}
+    system = set_leaves(system, pinned)
     seeded = bool(seed_paths(system))
 
     initial = scenarios.initial.describe()
@@ -446,7 +456,9 @@ def sweep(
             )
         batch = {
             "points": drawn.points.astype(dtype),
-            "parameters": {name: drawn.parameters[name].astype(dtype) for name in names},
+            "parameters": {
+                name: drawn.parameters[name].astype(dtype) for name in names if name not in pinned
+            },
             "seeds": drawn.seeds,
         }
         record = {f"parameter:{name}": drawn.parameters[name] for name in names}

@@ -19,12 +19,9 @@ through every Euler step. Three things make that gradient meaningful (docs/tunin
   docs/tuning.md has the measurements behind the default.
 """
 
-import contextlib
 import csv
 import dataclasses
 import functools
-import hashlib
-import json
 import math
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -39,7 +36,19 @@ import optax
 from jaxtyping import Array, ArrayLike, Float
 
 from ._closed_loop import ClosedLoop, Observation
-from ._execute import CpuWorkers, Stored, atomic_write, check_workers, split, system_fingerprint
+from ._execute import (
+    AbstractBackend,
+    AbstractEvaluation,
+    ChunkStore,
+    Devices,
+    Workers,
+    check_workers,
+    execute,
+    fingerprint as run_fingerprint,
+    read_arrays,
+    write_arrays,
+    write_json,
+)
 from ._friction import SmoothStribeckFriction, StribeckFriction
 from ._functions import AbstractSwitching, SmoothSign
 from ._integrate import Metrics, integrate, step_count
@@ -260,7 +269,7 @@ def resolve_parameters(system: ClosedLoop, parameters: Sequence[str] | None) -> 
     if predefined:
         raise ValueError(
             f"parameter(s) {predefined} cannot be tuned: T1 and T2 are the predefined times "
-            "the user chooses (SPEC section 4)"
+            "the user chooses (the bound T1 + T2 of (24))"
         )
     unknown = sorted(set(names) - set(available))
     coupled = sorted(set(names) & set(COUPLED_PARAMETERS) - set(unknown))
@@ -311,11 +320,11 @@ class TuningLoss:
 
         J_b = w_itae ITAE_b + w_effort E_b + w_chattering (C_b + H_b) + w_settling P_b
 
-    with ``ITAE = int t |e| dt``, ``E = int u^2 dt``, ``C = sum_k |u_k - u_(k-1)|`` (SPEC
-    section 7), ``H = int 2 k q(s) / (|g| dt) dt`` the chattering the hard ``sign(s)`` would
-    add where the switching function is smooth (zero for the discontinuous loop; ``k`` the
-    switching gain, ``q`` `AbstractSwitching.hard_flip_fraction`; ``hidden_chattering =
-    False`` leaves it out) and the smooth late-settling penalty
+    with ``ITAE = int t |e| dt``, ``E = int u^2 dt``, ``C = sum_k |u_k - u_(k-1)|`` (the
+    metrics of the Theory page), ``H = int 2 k q(s) / (|g| dt) dt`` the chattering the hard
+    ``sign(s)`` would add where the switching function is smooth (zero for the discontinuous
+    loop; ``k`` the switching gain, ``q`` `AbstractSwitching.hard_flip_fraction`;
+    ``hidden_chattering = False`` leaves it out) and the smooth late-settling penalty
 
         P = (1/tol) int_{t > target_time} tau softplus((|e| - tol) / tau) dt,  tau = tol/sharpness
 
@@ -411,7 +420,7 @@ def checkpoint_block(num_steps: int) -> int:
 
 class TrajectoryEvaluation(eqx.Module):
     """Per-trajectory results of one batch rollout: ``loss`` ``J_b``, its ``terms``, the
-    SPEC section 7 ``metrics`` and ``diverged`` (each leaf has a leading batch axis)."""
+    ``metrics`` (Theory page, the metrics) and ``diverged`` (each leaf has a leading batch axis)."""
 
     loss: Float[Array, " batch"]
     terms: LossTerms
@@ -455,7 +464,7 @@ def _trajectory(
     block: int | None,
     with_metrics: bool,
 ) -> tuple[LossTerms, Metrics, Array]:
-    """Loss terms, SPEC section 7 metrics (only if ``with_metrics``) and the divergence flag.
+    """Loss terms, the metrics (only if ``with_metrics``) and the divergence flag.
 
     The five integrals of the loss ride along as extra state components, fed by the one
     evaluation of the loop per step that the vector field makes anyway; a sixth component
@@ -551,7 +560,7 @@ def evaluate_gains(
     loss: TuningLoss | None = None,
 ) -> TrajectoryEvaluation:
     """Roll ``system`` out from each initial state and return the loss ``J_b`` of `TuningLoss`
-    and the metrics of SPEC section 7 per trajectory (no gradient; compiled once per shape).
+    and the metrics (Theory page) per trajectory (no gradient; compiled once per shape).
 
     Pass the true system for the discontinuous evaluation, or `smooth_surrogate` of it.
     """
@@ -668,17 +677,27 @@ def _combine_state_gradients(values, gradients, spike_factor: float | None):
 _PER_STATE = {"loss": _state_loss_values, "gradient": _state_values_and_gradients}
 
 
-def _chunked(kind, u, epsilon, friction_smoothing, system, initial_states, spec, chunk_size):
-    """`_PER_STATE` ``[kind]`` of ``chunk_size`` states at a time, as NumPy arrays (what a
-    worker process runs on its share of the batch)."""
-    function = _PER_STATE[kind]
-    results = [
-        function(u, epsilon, friction_smoothing, system, initial_states[i : i + chunk_size], spec)
-        for i in range(0, initial_states.shape[0], chunk_size)
-    ]
-    return tuple(
-        np.concatenate([np.asarray(r[k]) for r in results]) for k in range(len(results[0]))
-    )
+class TuningEvaluation(AbstractEvaluation):
+    """The per-state results of one chunk of training states, for the executor: ``(J_b,)``
+    (``kind="loss"``) or ``(J_b, dJ_b/du)`` (``kind="gradient"``), with ``shared = (u,
+    epsilon, friction_smoothing)`` of the step."""
+
+    system: ClosedLoop
+    spec: _RolloutSpec = eqx.field(static=True)
+    kind: str = eqx.field(static=True)
+
+    def __call__(self, shared, batch) -> dict[str, Array]:
+        """``batch = {"initial_states": (chunk, 2)}``."""
+        u, epsilon, friction_smoothing = shared
+        states = batch["initial_states"]
+        if self.kind == "loss":
+            system, spec = self.system, self.spec
+            losses = _state_losses(u, epsilon, friction_smoothing, system, states, spec, None)
+            return {"loss": losses}
+        values, gradients = _state_values_and_gradients(
+            u, epsilon, friction_smoothing, self.system, states, self.spec
+        )
+        return {"loss": values, "gradient": gradients}
 
 
 def _per_state(
@@ -689,42 +708,42 @@ def _per_state(
     system,
     initial_states,
     spec,
-    workers: CpuWorkers | None = None,
+    backend: AbstractBackend | None = None,
     chunk_size: int | None = None,
+    runners: dict | None = None,
 ) -> tuple[Array, ...]:
-    """The per-state results of `_PER_STATE` ``[kind]``, ``chunk_size`` states at a time (the
-    whole batch for ``None``, or an equal share per worker), in this process or with the
-    chunks dealt in contiguous groups to ``workers``.
+    """The per-state results of `_PER_STATE` ``[kind]``: in one call for the whole batch
+    (no ``backend`` and no ``chunk_size``: what benchmarks compile whole), else through the
+    executor, ``chunk_size`` states at a time (default: an equal share per device or worker)
+    on ``backend`` (default: this process's first device). ``runners`` keeps the compiled
+    evaluations across the steps of a run.
 
     Each state's result depends on that state and on the shape of its chunk alone, so for a
-    given ``chunk_size`` the results are the same for any number of workers.
+    given ``chunk_size`` the results are the same for any backend and worker count.
     """
-    count = initial_states.shape[0]
-    function = _PER_STATE[kind]
-    if workers is None and chunk_size is None:
-        return function(u, epsilon, friction_smoothing, system, initial_states, spec)
-    parts = 1 if workers is None else len(workers)
-    chunk = -(-count // parts) if chunk_size is None else chunk_size
-    chunks = -(-count // chunk)
-    groups = split(chunks, min(parts, chunks))
-    slices = [slice(g.start * chunk, min(g.stop * chunk, count)) for g in groups]
-    system_argument, spec_argument = system, spec
-    if workers is not None:
-        # The system and spec go to the workers once (`CpuWorkers.store`), again if changed.
-        if workers.stored.get("system") is not system or workers.stored.get("spec") != spec:
-            workers.store("system", system)
-            workers.store("spec", spec)
-        system_argument, spec_argument = Stored("system"), Stored("spec")
-    common = (kind, u, epsilon, friction_smoothing, system_argument)
-    shares = [(*common, initial_states[part], spec_argument, chunk) for part in slices]
-    if workers is None:
-        results = [_chunked(*share) for share in shares]
-    else:
-        results = workers.map(_chunked, shares)
-    return tuple(
-        jnp.asarray(np.concatenate([result[k] for result in results]))
-        for k in range(len(results[0]))
+    if backend is None and chunk_size is None:
+        return _PER_STATE[kind](u, epsilon, friction_smoothing, system, initial_states, spec)
+    backend = Devices(jax.devices()[:1]) if backend is None else backend
+    count = int(initial_states.shape[0])
+    chunk = -(-count // backend.parallelism) if chunk_size is None else int(chunk_size)
+    states = np.asarray(initial_states)
+    evaluation = TuningEvaluation(system=system, spec=spec, kind=kind)
+    shared = (jnp.asarray(u), jnp.asarray(epsilon), jnp.asarray(friction_smoothing))
+    key = (kind, id(system), spec, min(chunk, count))
+    runner = None if runners is None else runners.get(key)
+    execution = execute(
+        evaluation,
+        lambda start, stop: ({"initial_states": states[start:stop]}, {}),
+        count=count,
+        chunk_size=chunk,
+        backend=backend,
+        shared=shared,
+        runner=runner,
     )
+    if runners is not None and runner is None:
+        runners[key] = execution.runner
+    names = ("loss",) if kind == "loss" else ("loss", "gradient")
+    return tuple(jnp.asarray(execution.arrays[name]) for name in names)
 
 
 def _loss_and_gradient(
@@ -734,8 +753,9 @@ def _loss_and_gradient(
     system,
     initial_states,
     spec,
-    workers: CpuWorkers | None = None,
+    backend: AbstractBackend | None = None,
     chunk_size: int | None = None,
+    runners: dict | None = None,
 ):
     """``(batch loss, gradient, states dropped)`` of the training batch: the per-state results
     of `_state_values_and_gradients` (`_per_state`), then `_combine_state_gradients`.
@@ -748,8 +768,9 @@ def _loss_and_gradient(
         system,
         initial_states,
         spec,
-        workers,
+        backend,
         chunk_size,
+        runners,
     )
     return _combine_state_gradients(values, gradients, spec.spike_factor)
 
@@ -1040,13 +1061,17 @@ class TuneResult:
 TUNE_STATE_FILE = "tune_state.npz"
 
 
-def _run_fingerprint(system, config, optimizer, epsilon_schedule) -> str:
-    """What a resumed run must share with the interrupted one: system, configuration, x64."""
-    digest = hashlib.sha256(system_fingerprint(system).encode())
-    digest.update(json.dumps(_json_ready(config.to_dict()), sort_keys=True).encode())
-    custom = (optimizer is not None, epsilon_schedule is not None)
-    digest.update(repr((custom, bool(jax.config.read("jax_enable_x64")))).encode())
-    return digest.hexdigest()
+def _run_config(system, config, optimizer, epsilon_schedule) -> dict[str, Any]:
+    """What a resumed run must share with the interrupted one (with the system's leaves)."""
+    from ._sweep import _describe_system
+
+    return {
+        "config": config.to_dict(),
+        "custom_optimizer": optimizer is not None,
+        "custom_epsilon_schedule": epsilon_schedule is not None,
+        "x64": bool(jax.config.read("jax_enable_x64")),
+        "system": _describe_system(system),
+    }
 
 
 def _write_tune_state(path: Path, fingerprint: str, **fields: Any) -> None:
@@ -1065,16 +1090,15 @@ def _write_tune_state(path: Path, fingerprint: str, **fields: Any) -> None:
         arrays[f"optimizer_{i}"] = np.asarray(leaf)
     for i, values in enumerate(fields["history"].values()):
         arrays[f"history_{i}"] = np.asarray(values, dtype=float)
-    atomic_write(path, lambda file: np.savez(file, **arrays))  # pyright: ignore[reportArgumentType]
+    write_arrays(path, arrays)
 
 
 def _read_tune_state(path: Path, fingerprint: str, optimizer_state: Any) -> dict[str, Any]:
     """The saved run state; ``ValueError`` if it belongs to another system or configuration."""
     try:
-        with np.load(path) as data:
-            saved = {name: data[name] for name in data.files}
-    except (OSError, ValueError, EOFError) as error:
-        raise ValueError(f"tuning state {str(path)!r} cannot be read: {error}") from None
+        saved = read_arrays(path)
+    except ValueError as error:
+        raise ValueError(f"tuning state: {error}") from None
     if str(saved.get("fingerprint")) != fingerprint:
         raise ValueError(
             f"tuning state {str(path)!r} belongs to another system or configuration; use "
@@ -1212,7 +1236,10 @@ def tune(
     compile_time = None
     first_step, resumed_from = 0, None
     state_path = None if resume is None else Path(resume) / TUNE_STATE_FILE
-    fingerprint = _run_fingerprint(system, config, optimizer, epsilon_schedule)
+    run_config = _run_config(system, config, optimizer, epsilon_schedule)
+    fingerprint = run_fingerprint(run_config, system)
+    if resume is not None:  # claims the folder, or names the settings that differ
+        ChunkStore(resume, record="tune.json", config=run_config, fingerprint=fingerprint)
     if state_path is not None and state_path.exists():
         saved = _read_tune_state(state_path, fingerprint, state)
         u, state, history = saved["u"], saved["optimizer_state"], saved["history"]
@@ -1220,8 +1247,9 @@ def tune(
         skipped_steps, step_times = saved["skipped_steps"], saved["step_times"]
         compile_time = saved["compile_time"]
     compiled_here = False
-    with contextlib.ExitStack() as pool:
-        pool_workers = None if workers is None else pool.enter_context(CpuWorkers(workers))
+    backend = Devices(jax.devices()[:1]) if workers is None else Workers(workers)
+    runners: dict = {}
+    with backend:
 
         def batch_gradient(vector: Array, epsilon: float):
             return _loss_and_gradient(
@@ -1231,8 +1259,9 @@ def tune(
                 system,
                 train_states,
                 spec,
-                pool_workers,
+                backend,
                 config.chunk_size,
+                runners,
             )
 
         for step in range(first_step, config.steps):
@@ -1287,8 +1316,9 @@ def tune(
                 system,
                 states,
                 spec,
-                pool_workers,
+                backend,
                 config.chunk_size,
+                runners,
             )
             return float(np.mean(np.asarray(values)))
 
@@ -1370,16 +1400,6 @@ def read_history(path: str | Path) -> dict[str, np.ndarray]:
     return {key: np.asarray([float(row[key]) for row in rows]) for key in rows[0]}
 
 
-def _json_ready(value: Any) -> Any:
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    if isinstance(value, Mapping):
-        return {key: _json_ready(item) for key, item in value.items()}
-    if isinstance(value, list | tuple):
-        return [_json_ready(item) for item in value]
-    return value
-
-
 def save_tuning(out_dir: str | Path, result: TuneResult) -> dict[str, Path]:
     """Write ``params.json`` (via `save_parameters`, loadable by ``ptsmc reproduce --params``
     and ``ptsmc sweep --params``), ``history.csv`` and ``report.json`` into ``out_dir``."""
@@ -1399,5 +1419,5 @@ def save_tuning(out_dir: str | Path, result: TuneResult) -> dict[str, Path]:
         heldout_loss_after=result.heldout_loss_after,
     )
     write_history(paths["history"], result.history)
-    paths["report"].write_text(json.dumps(_json_ready(result.report()), indent=2) + "\n")
+    write_json(paths["report"], result.report())
     return paths

@@ -139,7 +139,9 @@ def test_float32_sweep_is_close_to_float64(exact_system, exact_sweep):
 # ------------------------------------------------------------------------------------- resuming
 
 
-def test_resume_after_interruption_equals_uninterrupted_run(paper_system, paper_sweep, tmp_path):
+def test_resume_after_interruption_equals_uninterrupted_run(
+    paper_system, paper_sweep, tmp_path, monkeypatch
+):
     reference_dir, reference = paper_sweep
     real_save = ChunkStore.save
     written = []
@@ -153,12 +155,10 @@ def test_resume_after_interruption_equals_uninterrupted_run(paper_system, paper_
         real_save(store, index, start, stop, arrays)
         written.append(index)
 
-    ChunkStore.save = save_then_crash
-    try:
+    with monkeypatch.context() as patch:
+        patch.setattr(ChunkStore, "save", save_then_crash)
         with pytest.raises(KeyboardInterrupt):
             _run_sweep(paper_system, out=tmp_path)
-    finally:
-        ChunkStore.save = real_save
     assert sorted(p.name for p in (tmp_path / "chunks").glob("chunk_*.npz")) == ["chunk_00000.npz"]
     assert not (tmp_path / "results.csv").exists()
 

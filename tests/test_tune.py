@@ -387,7 +387,7 @@ def test_interrupted_tuning_resumes_to_the_uninterrupted_result(result, tmp_path
     assert resumed.evaluation == result.evaluation
     # Another configuration in the same folder is refused, naming the file.
     other = dataclasses.replace(CONFIG, learning_rate=0.01)
-    with pytest.raises(ValueError, match=r"tune_state\.npz.*another system or configuration"):
+    with pytest.raises(ValueError, match=r"different configuration \(config\.\w+ differ"):
         pj.tune("ptntsmc", config=other, resume=tmp_path)
 
 

@@ -1,4 +1,4 @@
-"""Worker processes pinned to one CPU each (`ptsmc_jax._workers.CpuWorkers`)."""
+"""Worker processes pinned to one CPU each (`ptsmc_jax._execute._workers.CpuWorkers`)."""
 
 import math
 import operator
@@ -7,7 +7,7 @@ import os
 import numpy as np
 import pytest
 
-from ptsmc_jax._workers import CpuWorkers, Stored, check_workers, split
+from ptsmc_jax._execute._workers import CpuWorkers, Stored, check_workers, split
 
 pytestmark = pytest.mark.skipif(
     not hasattr(os, "sched_setaffinity"), reason="CPU pinning needs os.sched_setaffinity (Linux)"

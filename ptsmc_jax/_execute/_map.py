@@ -41,6 +41,7 @@ class Execution:
     computed_items: int
     compile_time: float | None
     run_time: float
+    runner: Runner | None = None
 
 
 def chunk_bounds(count: int, chunk_size: int) -> list[tuple[int, int]]:
@@ -142,6 +143,7 @@ def execute(
         computed_items=computed,
         compile_time=compile_time,
         run_time=run_time,
+        runner=runner,
     )
 
 
