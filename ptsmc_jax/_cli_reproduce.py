@@ -3,13 +3,14 @@
 import argparse
 import json
 
-from ._params import load_parameters
+from .cli import HelpFormatter
 
 
 def register(subparsers) -> None:
     """Add the ``reproduce`` sub-command."""
     parser = subparsers.add_parser(
         "reproduce",
+        formatter_class=HelpFormatter,
         help="reproduce the paper's example: six figures and summary.json",
         description="Simulate PT-NTSMC and the fixed-time SMC on the paper's arm and write "
         "the paper's six figures and summary.json.",
@@ -39,6 +40,8 @@ def run(args: argparse.Namespace) -> int:
 
     parameters: dict[str, dict[str, float]] = {}
     for path in args.params:
+        from ._params import load_parameters
+
         controller, values = load_parameters(path)
         if controller is None:
             raise ValueError(f"params file {path!r} does not name its controller")

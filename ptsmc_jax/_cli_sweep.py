@@ -13,28 +13,27 @@ from ._cli_scenario import (
     check_scenario_arguments,
     parse_x0,
 )
-from ._paper import APPROXIMATORS, CONTROLLERS
-
-#: The initial-state samplers' command-line names (`ptsmc_jax._samplers.SAMPLERS`), here so
-#: that ``--help`` does not import JAX.
-SAMPLER_NAMES = ("box", "grid", "log-radius")
+from ._names import APPROXIMATORS, CONTROLLERS, SAMPLER_NAMES
+from .cli import HelpFormatter
 
 
 def register(subparsers) -> None:
     """Add the ``sweep`` sub-command."""
     parser = subparsers.add_parser(
         "sweep",
+        formatter_class=HelpFormatter,
         help="settling time over many scenarios (results.csv, meta.json, figures)",
         description="Simulate the paper's closed loop over N scenarios (initial states, and "
         "with --vary leaves of the true loop; vmapped, chunked, spread over all devices, "
         "resumable) and write DIR/results.csv, DIR/meta.json and two figures. Restarting "
         "with the same --out continues an interrupted sweep.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
-    parser.add_argument("--controller", choices=CONTROLLERS, default="ptntsmc")
-    parser.add_argument("--approximator", choices=APPROXIMATORS, default="enn")
+    parser.add_argument("--controller", choices=CONTROLLERS, default="ptntsmc", help="controller")
+    parser.add_argument(
+        "--approximator", choices=APPROXIMATORS, default="enn", help="approximator of f"
+    )
     parser.add_argument("--n", type=int, required=True, metavar="N", help="number of scenarios")
-    parser.add_argument("--seed", type=int, default=0, metavar="S")
+    parser.add_argument("--seed", type=int, default=0, metavar="S", help="sampling seed")
     parser.add_argument(
         "--sampler", choices=SAMPLER_NAMES, default=None, help="initial states (default box)"
     )
@@ -49,7 +48,9 @@ def register(subparsers) -> None:
     parser.add_argument("--params", metavar="FILE", help="params.json overriding the gains")
     parser.add_argument("--chunk", type=int, default=4096, metavar="C", help="states per chunk")
     parser.add_argument("--t1", type=float, default=2.0, metavar="T", help="horizon [s]")
-    parser.add_argument("--dt", type=float, default=1e-3, metavar="DT", help="step [s]")
+    parser.add_argument(
+        "--dt", type=float, default=1e-3, metavar="DT", help="step [s] (reproduce's is 1e-4)"
+    )
     parser.add_argument(
         "--tolerance", type=float, default=1e-2, help="band of |e| of the settling time"
     )

@@ -4,9 +4,11 @@ import argparse
 import dataclasses
 import json
 import os
+import sys
 from pathlib import Path
 
-from ._paper import APPROXIMATORS, CONTROLLERS
+from ._names import APPROXIMATORS, CONTROLLERS
+from .cli import HelpFormatter
 
 
 def _nonnegative_int(text: str) -> int:
@@ -89,6 +91,7 @@ def register(subparsers) -> None:
     """Add the ``tune`` sub-command."""
     parser = subparsers.add_parser(
         "tune",
+        formatter_class=HelpFormatter,
         help="tune a controller's gains by gradient descent through the rollout",
         description="Tune gains (PT-NTSMC: K, eta1, eta2, lambda1..4 by default) on a batch of "
         "initial states with a smooth surrogate of sign, then evaluate the discontinuous "
@@ -98,7 +101,13 @@ def register(subparsers) -> None:
     )
     parser.add_argument("--controller", choices=CONTROLLERS, default="ptntsmc")
     parser.add_argument("--approximator", choices=APPROXIMATORS, default="enn")
-    parser.add_argument("--steps", type=_nonnegative_int, default=None, help="optimiser steps")
+    parser.add_argument(
+        "--steps",
+        type=_positive_int,
+        default=None,
+        help="optimiser steps (at least 1: to evaluate gains without tuning, use "
+        "ptsmc sweep --params or ptsmc reproduce --params)",
+    )
     parser.add_argument("--batch", type=_positive_int, default=None, help="training states")
     parser.add_argument("--heldout", type=_positive_int, default=None, help="held-out states")
     parser.add_argument("--seed", type=_nonnegative_int, default=None, help="sampling seed")
@@ -212,6 +221,7 @@ def run(args: argparse.Namespace) -> int:
     import jax
 
     jax.config.update("jax_enable_x64", not args.float32)
+    from ._execute import TextProgress
     from ._paper import paper_example
     from ._params import load_parameters, with_parameters
     from ._tune import TUNE_STATE_FILE, save_tuning, tune
@@ -234,11 +244,24 @@ def run(args: argparse.Namespace) -> int:
             print(f"step {step + 1}/{config.steps}: loss {loss:.5g}; {gains}", flush=True)
 
     out = Path(args.out)
-    state = out / TUNE_STATE_FILE
-    if state.exists():
-        print(f"continuing the interrupted run in {state}", flush=True)
-    result = tune(system, config=config, callback=progress, resume=out, workers=args.workers)
-    paths = save_tuning(out, result)
+    notes = TextProgress(enabled=False, file=sys.stdout)
+    try:
+        result = tune(
+            system,
+            config=config,
+            callback=progress,
+            resume=out,
+            workers=args.workers,
+            progress=notes,
+        )
+        paths = save_tuning(out, result)
+    except KeyboardInterrupt:
+        print(
+            f"ptsmc tune: interrupted; the finished steps are kept in {out / TUNE_STATE_FILE}, "
+            "run the same command again to continue",
+            file=sys.stderr,
+        )
+        return 130
 
     import matplotlib.pyplot as plt
 

@@ -27,8 +27,7 @@ from ._validation import check_bool
 
 ControllerName = Literal["ptntsmc", "fixed_time", "finite_time", "linear"]
 ApproximatorName = Literal["enn", "rbf", "exact", "none"]
-CONTROLLERS: tuple[str, ...] = ("ptntsmc", "fixed_time", "finite_time", "linear")
-APPROXIMATORS: tuple[str, ...] = ("enn", "rbf", "exact", "none")
+from ._names import APPROXIMATORS as APPROXIMATORS, CONTROLLERS as CONTROLLERS  # noqa: E402
 
 #: The paper's initial state ``x(0) = (pi/6, 0)``.
 PAPER_INITIAL_STATE = (float(jnp.pi / 6), 0.0)

@@ -25,6 +25,7 @@ from ._controller import (
     linear_smc,
     ptntsmc,
 )
+from ._execute import write_json
 from ._surface import FixedTimeSurface, LinearSurface, PredefinedTimeSurface
 from ._validation import check_instance
 
@@ -181,7 +182,7 @@ def save_parameters(path: str | Path, system: ClosedLoop, **metadata: Any) -> No
     """Write ``{"controller": name, "parameters": {...}, **metadata}`` as JSON to ``path``."""
     parameters = {name: float(value) for name, value in get_parameters(system).items()}
     content = {"controller": controller_name(system), "parameters": parameters, **metadata}
-    Path(path).write_text(json.dumps(content, indent=2) + "\n")
+    write_json(Path(path), content)
 
 
 def load_parameters(path: str | Path) -> tuple[str | None, dict[str, float]]:

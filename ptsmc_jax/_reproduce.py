@@ -1,7 +1,6 @@
 """Reproduce the paper's example (section IV): six figures and ``summary.json``."""
 
 import dataclasses
-import json
 import math
 from collections.abc import Mapping
 from pathlib import Path
@@ -10,6 +9,7 @@ from typing import Any
 import jax
 import numpy as np
 
+from ._execute import write_json
 from ._integrate import step_count
 from ._metrics import metrics_from_signals
 from ._paper import PAPER_INITIAL_STATE, paper_example
@@ -214,8 +214,6 @@ def reproduce(
     out.mkdir(parents=True, exist_ok=True)
     runs = run_paper_example(config, parameters)
     summary = summarise(runs, config)
-    tmp = out / "summary.json.tmp"
-    tmp.write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n")
-    tmp.replace(out / "summary.json")
+    write_json(out / "summary.json", summary)
     write_figures(runs, summary, config, out)
     return summary

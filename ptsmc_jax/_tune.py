@@ -39,6 +39,7 @@ from ._closed_loop import ClosedLoop, Observation
 from ._execute import (
     AbstractBackend,
     AbstractEvaluation,
+    AbstractProgress,
     ChunkStore,
     Devices,
     Workers,
@@ -1135,6 +1136,7 @@ def tune(
     callback: Callable[[int, float, dict[str, float]], None] | None = None,
     resume: str | Path | None = None,
     workers: int | None = None,
+    progress: AbstractProgress | None = None,
 ) -> TuneResult:
     """Tune the gains of ``system`` by gradient descent on the `TuningLoss` of its rollout.
 
@@ -1160,14 +1162,15 @@ def tune(
     ``ValueError``; a custom ``optimizer`` or ``epsilon_schedule`` is the caller's to keep
     the same). ``ptsmc tune`` passes its ``--out``.
 
-    ``workers``: compute the training gradient in that many worker processes, each pinned to
-    one CPU of this process and given an equal share of the batch (`CpuWorkers`); ``None``
-    computes it in this process. XLA:CPU gains nothing from a second core on this loop's
-    small kernels, separate processes do (docs/tuning.md, "Several CPUs"). Each state's
-    result depends on that state and on the shape of the chunk it is computed in, so with a
-    fixed ``TuneConfig.chunk_size`` the result is the same bit for bit for any number of
-    workers, none included; by default the chunk is each worker's share of the batch, and
-    the worker count changes the last bits.
+    ``workers``: compute the training gradient in that many worker processes, each pinned to one
+    CPU of this process and given an equal share of the batch (the executor's `Workers` backend,
+    which `sweep` uses too); ``None`` computes it in this process. XLA:CPU gains nothing from a
+    second core on this loop's small kernels, separate processes do (docs/tuning.md, "Several
+    CPUs"). Each state's result depends on that state and on the shape of the chunk it is
+    computed in, so with a fixed ``TuneConfig.chunk_size`` the result is the same bit for bit
+    for any number of workers, none included; by default the chunk is each worker's share of the
+    batch, and the worker count changes the last bits. ``progress`` receives a note when a run
+    resumes (`AbstractProgress.note`; ``ptsmc tune`` prints it).
     Raises ``ValueError`` for bad input (unknown or predefined names, invalid initial gains,
     bad configuration).
     """
@@ -1242,6 +1245,11 @@ def tune(
         ChunkStore(resume, record="tune.json", config=run_config, fingerprint=fingerprint)
     if state_path is not None and state_path.exists():
         saved = _read_tune_state(state_path, fingerprint, state)
+        if progress is not None:
+            progress.note(
+                f"resuming: steps 1 to {saved['next_step']} of {config.steps} reused from "
+                f"{state_path}"
+            )
         u, state, history = saved["u"], saved["optimizer_state"], saved["history"]
         first_step = resumed_from = saved["next_step"]
         skipped_steps, step_times = saved["skipped_steps"], saved["step_times"]

@@ -136,3 +136,22 @@ def test_the_command_line_draws_with_agg_and_float32_is_not_warned_about(tmp_pat
     assert completed.stdout.strip().splitlines()[-1].lower() == "agg"
     assert "jax_enable_x64" not in completed.stderr
     assert (tmp_path / "summary.json").exists()
+
+
+@pytest.mark.parametrize("argv", [["--help"], ["sweep", "--help"], ["tune", "--help"]])
+def test_help_does_not_start_jax(argv):
+    """``--help`` answers without importing JAX (the package's names load on first use)."""
+    code = (
+        "import sys\n"
+        "from ptsmc_jax.cli import main\n"
+        "try:\n"
+        f"    main({argv!r})\n"
+        "except SystemExit:\n"
+        "    pass\n"
+        "print('jax' in sys.modules)\n"
+    )
+    output = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, check=True
+    ).stdout
+    assert output.strip().splitlines()[-1] == "False"
+    assert "usage: ptsmc" in output

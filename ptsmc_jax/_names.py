@@ -1,0 +1,8 @@
+"""The names the command line offers (controllers, approximators, samplers), without JAX, so
+that ``ptsmc ... --help`` answers at once; the modules that build the objects import them
+from here."""
+
+CONTROLLERS: tuple[str, ...] = ("ptntsmc", "fixed_time", "finite_time", "linear")
+APPROXIMATORS: tuple[str, ...] = ("enn", "rbf", "exact", "none")
+#: The initial-state samplers' command-line names (`ptsmc_jax._samplers.SAMPLERS`).
+SAMPLER_NAMES: tuple[str, ...] = ("box", "grid", "log-radius")
