@@ -132,6 +132,13 @@ if TYPE_CHECKING:
         set_leaves as set_leaves,
         with_nominal_model as with_nominal_model,
     )
+    from ._search import (
+        CMAES as CMAES,
+        AbstractSearch as AbstractSearch,
+        GradientAscent as GradientAscent,
+        Hybrid as Hybrid,
+        RandomSearch as RandomSearch,
+    )
     from ._simulate import Response as Response, simulate as simulate
     from ._surface import (
         AbstractSurface as AbstractSurface,
@@ -156,6 +163,11 @@ if TYPE_CHECKING:
         resolve_lower_bounds as resolve_lower_bounds,
         smooth_surrogate as smooth_surrogate,
         tune as tune,
+    )
+    from ._worst_case import (
+        SearchSpace as SearchSpace,
+        WorstCaseResult as WorstCaseResult,
+        worst_case as worst_case,
     )
 
 __version__ = "0.1.0"

@@ -45,6 +45,11 @@ class Metrics(eqx.Module):
     - ``chattering``: total variation ``sum |u_k - u_(k-1)|``; ``peak_control``: ``max |u|``.
     - ``divergence_time``: the first step end at which the state was non-finite or out of
       bounds (``inf`` if never); metrics stop accumulating there.
+    - ``robustness``: the robustness of the predefined-time requirement "from
+      ``robustness_start`` on, ``|e|`` stays below the band" in signal temporal logic,
+      ``rho = min over samples t_k >= robustness_start of (tolerance - |e(t_k)|)``: positive
+      when it holds (by that margin), negative when it is falsified; ``+inf`` if no sample
+      lies in the window, ``-inf`` if the trajectory diverged.
     """
 
     settling_time: Array
@@ -56,6 +61,7 @@ class Metrics(eqx.Module):
     chattering: Array
     peak_control: Array
     divergence_time: Array
+    robustness: Array
 
     @property
     def diverged(self) -> Array:
@@ -81,6 +87,7 @@ class _Accumulator(NamedTuple):
     peak: Array
     previous_control: Array
     divergence_time: Array
+    robustness: Array
 
 
 def _initial_accumulator(t0: float, dtype) -> _Accumulator:
@@ -97,6 +104,7 @@ def _initial_accumulator(t0: float, dtype) -> _Accumulator:
         peak=zero,
         previous_control=zero,
         divergence_time=jnp.asarray(jnp.inf, dtype),
+        robustness=jnp.asarray(jnp.inf, dtype),
     )
 
 
@@ -105,11 +113,22 @@ def _integrands(t, e, u) -> Array:
 
 
 def _accumulate(
-    acc: _Accumulator, k, t, dt, observation, tolerance, sliding_tolerance, alive
+    acc: _Accumulator,
+    k,
+    t,
+    dt,
+    observation,
+    tolerance,
+    sliding_tolerance,
+    alive,
+    robustness_start=-jnp.inf,
 ) -> _Accumulator:
     """Fold the sample ``k`` at time ``t`` into the running metrics (masked by ``alive``)."""
     e, s, u = observation.tracking_error, observation.sliding, observation.control
     values = _integrands(t, e, u)
+    # Half a step of slack, so that a window starting on the grid includes that sample.
+    inside = t >= robustness_start - 0.5 * dt
+    margin = jnp.where(inside, tolerance - jnp.abs(e), jnp.inf)
     updated = _Accumulator(
         error_exit=jnp.where(jnp.abs(e) > tolerance, t + dt, acc.error_exit),
         sliding_exit=jnp.where(jnp.abs(s) > sliding_tolerance, t + dt, acc.sliding_exit),
@@ -122,6 +141,7 @@ def _accumulate(
         peak=jnp.maximum(acc.peak, jnp.abs(u)),
         previous_control=u,
         divergence_time=acc.divergence_time,
+        robustness=jnp.minimum(acc.robustness, margin),
     )
     return jax.tree.map(lambda new, old: jnp.where(alive, new, old), updated, acc)
 
@@ -145,6 +165,7 @@ def _finalise(acc: _Accumulator, last_values: Array, t1: float, dt: float) -> Me
         chattering=acc.chattering,
         peak_control=acc.peak,
         divergence_time=acc.divergence_time,
+        robustness=jnp.where(diverged, -jnp.inf, acc.robustness),
     )
 
 
@@ -202,6 +223,7 @@ def integrate(
     tolerance: float = 1e-2,
     sliding_tolerance: float | None = None,
     state_bound: float = 1e8,
+    robustness_start: float | None = None,
     monitor: Callable[[PyTree], PyTree] | None = None,
     update: Callable[[Array, Array, PyTree], PyTree] | None = None,
     checkpoint: bool = False,
@@ -210,26 +232,27 @@ def integrate(
     """Integrate ``y' = vector_field(t, y, args)`` with a fixed step and online metrics.
 
     ``observe(t, y)`` returns an object with ``tracking_error``, ``sliding`` and ``control``
-    fields (an `Observation`); the metrics are accumulated from it at every
-    step (``tolerance`` is the band of ``e``, ``sliding_tolerance`` that of ``s``, by default
-    the same). ``save_every=k`` saves the state and observation at every k-th step and at ``t1``;
-    ``None`` saves only the end, so memory does not grow with the horizon. A state that becomes
-    non-finite or exceeds ``state_bound`` is frozen at its last good value, its metrics stop
-    accumulating and ``result`` says why. ``monitor(y)`` selects the part of the state that is
-    checked (default: all of it); checking a closed loop's plant state alone is about 1.6x
-    faster per step (docs/benchmarks.md) and still catches a diverging approximator one step
-    later, through the control it produces. ``update(t, dt, y)``, if given, is a discrete-time
-    map applied to the state at the start of every step (and at ``t1``), before it is observed
-    and integrated: what a sampled-data controller's zero-order hold needs (`ClosedLoop.update`).
-    ``checkpoint=True`` rematerialises each step in
-    reverse mode, and each block of ``save_every > 1`` steps too, so reverse mode stores
-    ``N / save_every + save_every`` carries (``save_every`` near ``sqrt(N)``: bounded memory
-    for long horizons). ``unroll`` steps run per iteration of the time loop (``lax.scan``'s
-    ``unroll``; states and event times the same bit for bit, sums to rounding): with 2, XLA:CPU
-    updates the ENN's centres and widths in place instead of copying both every step, what
-    `sweep` runs (median 1.09x faster, docs/sweeps.md); under reverse mode keep 1 (the tuning
-    gradient was three times slower with 5, docs/tuning.md). Pure and traceable: ``jit``,
-    ``vmap`` and ``grad`` apply.
+    fields (an `Observation`); the metrics are accumulated from it at every step (``tolerance``
+    is the band of ``e``, ``sliding_tolerance`` that of ``s``, by default the same);
+    ``robustness_start`` is where the window of `Metrics.robustness` begins (default ``t0``;
+    ``T1 + T2`` for the predefined-time requirement). ``save_every=k`` saves the state and
+    observation at every k-th step and at ``t1``; ``None`` saves only the end, so memory does
+    not grow with the horizon. A state that becomes non-finite or exceeds ``state_bound`` is
+    frozen at its last good value, its metrics stop accumulating and ``result`` says why.
+    ``monitor(y)`` selects the part of the state that is checked (default: all of it); checking
+    a closed loop's plant state alone is faster per step (measured in docs/benchmarks.md) and
+    still catches a diverging approximator one step later, through the control it produces.
+    ``update(t, dt, y)``, if given, is a discrete-time map applied to the state at the start of
+    every step (and at ``t1``), before it is observed and integrated: what a sampled-data
+    controller's zero-order hold needs (`ClosedLoop.update`). ``checkpoint=True`` rematerialises
+    each step in reverse mode, and each block of ``save_every > 1`` steps too, so reverse mode
+    stores ``N / save_every + save_every`` carries (``save_every`` near ``sqrt(N)``: bounded
+    memory for long horizons). ``unroll`` steps run per iteration of the time loop
+    (``lax.scan``'s ``unroll``; states and event times the same bit for bit, sums to rounding):
+    with 2, XLA:CPU updates the ENN's centres and widths in place instead of copying both every
+    step, what `sweep` runs (faster: docs/sweeps.md); under reverse mode keep 1 (the tuning
+    gradient is slower with more: docs/tuning.md). Pure and traceable:
+    ``jit``, ``vmap`` and ``grad`` apply.
     """
     num_steps = step_count(t0, t1, dt)
     check_positive("tolerance", tolerance)
@@ -237,6 +260,8 @@ def integrate(
     check_positive("sliding_tolerance", sliding_tolerance)
     check_positive("state_bound", state_bound)
     check_integer("unroll", unroll, lower=1)
+    start = t0 if robustness_start is None else robustness_start
+    check_real("robustness_start", start)
     if save_every is not None:
         check_integer("save_every", save_every, lower=1)
         if num_steps % save_every != 0:
@@ -257,7 +282,7 @@ def integrate(
         if update is not None:
             y = update(t, jnp.asarray(dt, dtype), y)
         observation = observe(t, y)
-        acc = _accumulate(acc, k, t, dt, observation, tolerance, sliding_tolerance, alive)
+        acc = _accumulate(acc, k, t, dt, observation, tolerance, sliding_tolerance, alive, start)
         y1, _, _, solver_state, solver_result = solver.step(
             terms, t, t + dt, y, args, solver_state, made_jump=False
         )
@@ -317,7 +342,9 @@ def integrate(
     if update is not None:
         y = update(t_end, jnp.asarray(dt, dtype), y)
     last_observation = observe(t_end, y)
-    acc = _accumulate(acc, k, t_end, dt, last_observation, tolerance, sliding_tolerance, alive)
+    acc = _accumulate(
+        acc, k, t_end, dt, last_observation, tolerance, sliding_tolerance, alive, start
+    )
     last_values = jnp.where(
         alive,
         _integrands(t_end, last_observation.tracking_error, last_observation.control),

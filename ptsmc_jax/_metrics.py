@@ -22,8 +22,11 @@ def metrics_from_signals(
     *,
     tolerance: float = 1e-2,
     sliding_tolerance: float | None = None,
+    robustness_start: float | None = None,
 ) -> Metrics:
-    """Settling and reaching times, ISE/IAE/ITAE, effort, chattering and peak of sampled signals.
+    """Settling and reaching times, ISE/IAE/ITAE, effort, chattering, peak and the robustness
+    of the predefined-time requirement (from ``robustness_start``, default the first sample)
+    of sampled signals.
 
     ``time`` must be uniformly spaced and increasing, with at least two samples, and the
     signals of its shape; ``ValueError`` otherwise. This folds the samples with exactly the
@@ -75,10 +78,12 @@ def metrics_from_signals(
     )
     alive = jnp.cumprod(finite).astype(bool)  # every sample up to this one is finite
     sliding_tolerance = tolerance if sliding_tolerance is None else sliding_tolerance
+    start = float(time[0]) if robustness_start is None else float(robustness_start)
 
     def fold(acc, sample):
         k, t, observation, alive = sample
-        return _accumulate(acc, k, t, dt, observation, tolerance, sliding_tolerance, alive), None
+        acc = _accumulate(acc, k, t, dt, observation, tolerance, sliding_tolerance, alive, start)
+        return acc, None
 
     indices = jnp.arange(time.shape[0])
     acc, _ = jax.lax.scan(

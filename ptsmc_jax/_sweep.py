@@ -172,6 +172,7 @@ class RolloutOptions:
     tolerance: float
     sliding_tolerance: float | None
     state_bound: float
+    robustness_start: float | None = None
 
 
 class SweepEvaluation(AbstractEvaluation):
@@ -211,6 +212,7 @@ class SweepEvaluation(AbstractEvaluation):
                 tolerance=options.tolerance,
                 sliding_tolerance=options.sliding_tolerance,
                 state_bound=options.state_bound,
+                robustness_start=options.robustness_start,
                 unroll=2,
             )
             metrics = rollout.metrics
@@ -221,6 +223,7 @@ class SweepEvaluation(AbstractEvaluation):
                 "peak_u": metrics.peak_control,
                 "chattering": metrics.chattering,
                 "divergence_time": metrics.divergence_time,
+                "robustness": metrics.robustness,
                 "result": rollout.result._value.astype(jnp.int8),
                 "initial_states": x0,
                 "initial_errors": x0 - offset,

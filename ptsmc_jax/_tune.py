@@ -669,7 +669,8 @@ def _combine_state_gradients(values, gradients, spike_factor: float | None):
     if spike_factor is not None:
         keep = keep & (norms <= spike_factor * jnp.nanmedian(norms))
     kept = jnp.sum(keep)
-    gradient = jnp.sum(jnp.where(keep[:, None], gradients, 0.0), axis=0) / jnp.maximum(kept, 1)
+    denominator = jnp.maximum(kept, 1).astype(gradients.dtype)
+    gradient = jnp.sum(jnp.where(keep[:, None], gradients, 0.0), axis=0) / denominator
     # NaN gradients with a NaN loss, so that optax.apply_if_finite skips the update.
     gradient = jnp.where(jnp.isfinite(value) & (kept > 0), gradient, jnp.nan)
     return value, gradient, values.shape[0] - kept
@@ -1216,7 +1217,10 @@ def tune(
     transformation = OPTIMIZERS[config.optimizer](config.learning_rate)
     transformation = transformation if optimizer is None else optimizer
     transformation = optax.apply_if_finite(transformation, max_consecutive_errors=2**31 - 1)
-    state = transformation.init(u)
+    # optax's bias corrections mix int32 counts with floats: they need standard promotion,
+    # whatever the caller chose (jax_numpy_dtype_promotion="strict" is a valid choice).
+    with jax.numpy_dtype_promotion("standard"):
+        state = transformation.init(u)
     smoothing = jnp.asarray(config.friction_smoothing, dtype=float)
 
     history: dict[str, list[float]] = {
@@ -1287,8 +1291,9 @@ def tune(
             skipped = not (math.isfinite(float(value)) and math.isfinite(norm))
             skipped_steps += skipped
             record(step, epsilon, value, norm, skipped, int(dropped))
-            updates, state = transformation.update(gradient, state, u)
-            u = jnp.asarray(optax.apply_updates(u, updates))
+            with jax.numpy_dtype_promotion("standard"):
+                updates, state = transformation.update(gradient, state, u)
+                u = jnp.asarray(optax.apply_updates(u, updates))
             if state_path is not None:
                 _write_tune_state(
                     state_path,

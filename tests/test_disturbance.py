@@ -149,7 +149,7 @@ def test_band_limited_noise_spectrum_is_below_cutoff():
     cutoff, rate, n = 5.0, 200.0, 8000  # 40 s at 200 Hz: 0.025 Hz bins
     d = BandLimitedNoise(amplitude=1.0, cutoff=cutoff, seed=2)
     assert np.all(np.asarray(d.sinusoids()[1]) <= cutoff)
-    times = jnp.arange(n) / rate
+    times = jnp.arange(n, dtype=float) / rate
     psi = _signal(d, times)
     # A Blackman-Harris window keeps the leakage of the off-bin lines below ~1e-5 of the peak
     # beyond its main lobe (4 bins = 0.1 Hz); moving even the weakest of the 16 lines
@@ -222,11 +222,15 @@ def test_vmap_over_every_leaf_equals_per_scenario_calls():
             ([1.0, 2.0, 3.0], [1.0, 5.0, 20.0], [4, 5, 6]),
         ),
         (
-            lambda a, b, s: SinusoidalDisturbance(amplitude=a, frequency=b, phase=0.1 * s),
+            lambda a, b, s: SinusoidalDisturbance(
+                amplitude=a, frequency=b, phase=0.1 * jnp.asarray(s).astype(float)
+            ),
             ([1.0, 2.0, 3.0], [0.5, 1.0, 2.0], [0, 1, 2]),
         ),
         (
-            lambda a, b, s: StepDisturbance(amplitude=-a, start=b, duration=1.0 + s),
+            lambda a, b, s: StepDisturbance(
+                amplitude=-a, start=b, duration=1.0 + jnp.asarray(s).astype(float)
+            ),
             ([1.0, 2.0, 3.0], [0.5, 1.0, 2.0], [0, 1, 2]),
         ),
     ]
