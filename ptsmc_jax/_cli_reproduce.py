@@ -26,6 +26,13 @@ def register(subparsers) -> None:
     parser.add_argument("--t1", type=float, default=None, help="horizon [s] (default 6)")
     parser.add_argument("--dt", type=float, default=None, help="step [s] (default 1e-4)")
     parser.add_argument("--float32", action="store_true", help="run in float32 (default float64)")
+    parser.add_argument(
+        "--scenario",
+        metavar="WORST_JSON",
+        default=None,
+        help="replay the scenario of a worst.json written by ptsmc worst-case (its loop, leaves "
+        "and initial state) and write its trajectory figure and replay.json to --out",
+    )
     parser.set_defaults(run=run)
 
 
@@ -36,6 +43,8 @@ def run(args: argparse.Namespace) -> int:
     import jax
 
     jax.config.update("jax_enable_x64", not args.float32)
+    if args.scenario is not None:
+        return _replay(args)
     from ._reproduce import ReproduceConfig, reproduce
 
     parameters: dict[str, dict[str, float]] = {}
@@ -59,4 +68,42 @@ def run(args: argparse.Namespace) -> int:
             f"ISE {values['ise']:.3g}, peak |u| {values['peak_u']:.3g}"
         )
     print(f"figures and summary.json written to {args.out}")
+    return 0
+
+
+def _replay(args: argparse.Namespace) -> int:
+    """``ptsmc reproduce --scenario DIR/worst.json``."""
+    from pathlib import Path
+
+    import matplotlib.pyplot as plt
+
+    from ._cli_worst_case import replay
+    from ._execute import write_json
+    from .plotting import worst_trajectory_figure
+
+    report = json.loads(Path(args.scenario).read_text()) if Path(args.scenario).is_file() else {}
+    response = replay(args.scenario)
+    metrics = {name: float(value) for name, value in response.metrics.as_dict().items()}
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    tolerance = (report.get("config") or {}).get("tolerance")
+    figure = worst_trajectory_figure(
+        response,
+        bound=report.get("bound"),
+        band=tolerance,
+        title=f"replay of {args.scenario}",
+    )
+    figure.savefig(out / "worst_trajectory.png", dpi=130)
+    plt.close(figure)
+    write_json(out / "replay.json", {"scenario": report.get("scenario"), "metrics": metrics})
+    print(
+        json.dumps(
+            {
+                "settling_time": metrics["settling_time"],
+                "diverged": bool(metrics["diverged"]),
+                "recorded": {report.get("objective"): report.get("value")},
+            }
+        )
+    )
+    print(f"worst_trajectory.png and replay.json written to {out}")
     return 0

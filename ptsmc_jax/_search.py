@@ -124,8 +124,9 @@ def _cma_es(population_size: int, dims: int, sigma: float):
         from evosax.algorithms import CMA_ES
     except ImportError:  # pragma: no cover (evosax is in the dev and search extras)
         raise ValueError("method 'cmaes' needs evosax: pip install 'ptsmc_jax[search]'") from None
-    strategy = CMA_ES(population_size=population_size, solution=jnp.zeros(dims))
-    params = strategy.default_params.replace(std_init=sigma)
+    with jax.numpy_dtype_promotion("standard"):  # evosax mixes bools, ints and floats
+        strategy = CMA_ES(population_size=population_size, solution=jnp.zeros(dims))
+        params = strategy.default_params.replace(std_init=sigma)
     jitted = types.SimpleNamespace(
         init=jax.jit(strategy.init), ask=jax.jit(strategy.ask), tell=jax.jit(strategy.tell)
     )
@@ -155,13 +156,16 @@ class CMAES(AbstractSearch):
         strategy, params = self._strategy(dims)
         mean = jnp.full((dims,), 0.5) if self.mean is None else jnp.asarray(self.mean, float)
         key = jax.random.key(int(seed))
-        return {"seed": int(seed), "dims": dims, "es": strategy.init(key, mean, params)}
+        with jax.numpy_dtype_promotion("standard"):
+            es_state = strategy.init(key, mean, params)
+        return {"seed": int(seed), "dims": dims, "es": es_state}
 
     def ask(self, state, generation):
         """A population drawn from the current distribution, projected onto the cube."""
         strategy, params = self._strategy(state["dims"])
         key = jax.random.fold_in(jax.random.key(state["seed"]), 2 * generation)
-        population, es_state = strategy.ask(key, state["es"], params)  # jitted
+        with jax.numpy_dtype_promotion("standard"):
+            population, es_state = strategy.ask(key, state["es"], params)
         candidates = np.clip(np.asarray(population, dtype=np.float64), 0.0, 1.0)
         return candidates, {**state, "es": es_state}
 
@@ -170,7 +174,9 @@ class CMAES(AbstractSearch):
         strategy, params = self._strategy(state["dims"])
         key = jax.random.fold_in(jax.random.key(state["seed"]), 2 * generation + 1)
         fitness = jnp.asarray(-_finite(badness))
-        es_state, _ = strategy.tell(key, jnp.asarray(candidates), fitness, state["es"], params)
+        with jax.numpy_dtype_promotion("standard"):
+            population = jnp.asarray(candidates)
+            es_state, _ = strategy.tell(key, population, fitness, state["es"], params)
         return {**state, "es": es_state}
 
 
@@ -340,3 +346,130 @@ def make_method(name: str, *, budget: int, batch_size: int) -> AbstractSearch:
     if name == "hybrid":
         return Hybrid(budget=budget, batch_size=max(2, batch_size))
     raise ValueError(f"method = {name!r} is not allowed: use one of {', '.join(METHODS)}")
+
+
+@dataclasses.dataclass(frozen=True)
+class SearchRun:
+    """What `run_search` returns: every candidate evaluated (unit cube), its badness (larger
+    is worse) and objective value, in order; the history of the best value after each batch
+    (``evaluations``, ``wall_time_s``, ``best_value`` in the objective's own sense), the
+    evaluations used and the batches reused from the store."""
+
+    candidates: np.ndarray
+    badness: np.ndarray
+    values: np.ndarray
+    history: dict[str, np.ndarray]
+    evaluations: int
+    resumed_batches: int
+
+
+def _stored_batches(store: Any) -> dict[int, dict[str, np.ndarray]]:
+    """The batches a previous run stored, by batch number, up to the first missing or
+    unreadable one (noted: the search recomputes from there)."""
+    from ._execute import read_arrays
+
+    found: dict[int, dict[str, np.ndarray]] = {}
+    generation = 0
+    while store.chunk_path(generation).exists():
+        try:
+            arrays = read_arrays(store.chunk_path(generation))
+        except ValueError as error:
+            store.progress.note(f"{error}; recomputing from batch {generation}")
+            break
+        arrays.pop("bounds", None)
+        found[generation] = arrays
+        generation += 1
+    if found:
+        store.progress.note(f"resuming: {len(found)} batches reused from {store.folder}")
+    return found
+
+
+def run_search(
+    method: AbstractSearch,
+    evaluate: Any,
+    *,
+    dims: int,
+    budget: int,
+    seed: int = 0,
+    store: Any = None,
+    progress: Any = None,
+    time_limit: float | None = None,
+    sense: int = 1,
+    description: str = "search",
+) -> SearchRun:
+    """The one loop of every search method (optimistix's ``iterative_solve`` for searches):
+    ``ask`` a batch, evaluate it, store it, ``tell`` it, until ``budget`` evaluations are
+    used (or ``time_limit`` seconds passed).
+
+    ``evaluate(candidates, with_gradient)`` returns a dict of arrays with one row per
+    candidate, holding at least ``badness`` (larger is worse) and ``value`` (the objective
+    reported) and, when asked, ``gradient`` (of the badness, for gradient methods). A batch
+    that needs gradients costs two evaluations per candidate. With a `ChunkStore` every batch
+    is written as it comes, and a restarted search replays the stored batches through
+    ``ask``/``tell`` (checking the candidates are the stored ones) instead of evaluating
+    them again, so it ends where an uninterrupted search would.
+    """
+    import time
+
+    from ._execute import NoProgress
+
+    check_integer("budget", budget, lower=1)
+    progress = NoProgress() if progress is None else progress
+    start = time.perf_counter()
+    state = method.init(int(seed), int(dims))
+    stored = {} if store is None else _stored_batches(store)
+    columns: dict[str, list[np.ndarray]] = {"candidates": [], "badness": [], "values": []}
+    history: dict[str, list[float]] = {"evaluations": [], "wall_time_s": [], "best_value": []}
+    evaluations, generation, best = 0, 0, -np.inf
+    progress.start(int(budget), 0, description)
+    try:
+        while evaluations < budget:
+            if time_limit is not None and time.perf_counter() - start > time_limit:
+                break
+            candidates, state = method.ask(state, generation)
+            stage = getattr(method, "stage_needs_gradient", None)
+            gradient_step = method.needs_gradient and (stage is None or stage(state))
+            cost = 2 if gradient_step else 1
+            room = (budget - evaluations) // cost
+            if room < 1:
+                break
+            truncated = room < len(candidates)
+            candidates = np.asarray(candidates[:room], dtype=np.float64)
+            if generation in stored:
+                outputs = stored[generation]
+                assert store is not None
+                if not np.allclose(outputs["candidates"], candidates, rtol=0, atol=1e-12):
+                    raise ValueError(
+                        f"the stored batch {generation} in {store.folder} is not what this "
+                        "search proposes: use another --out or delete the folder"
+                    )
+            else:
+                outputs = dict(evaluate(candidates, gradient_step))
+                outputs["candidates"] = candidates
+                if store is not None:
+                    store.save(generation, 0, len(candidates), outputs)
+            badness = np.asarray(outputs["badness"], dtype=np.float64)
+            gradients = np.asarray(outputs["gradient"]) if gradient_step else None
+            evaluations += cost * len(candidates)
+            columns["candidates"].append(candidates)
+            columns["badness"].append(badness)
+            columns["values"].append(np.asarray(outputs["value"], dtype=np.float64))
+            best = max(best, float(np.max(badness)))
+            history["evaluations"].append(evaluations)
+            history["wall_time_s"].append(time.perf_counter() - start)
+            history["best_value"].append(sense * best)
+            progress.update(cost * len(candidates))
+            if truncated:
+                break
+            state = method.tell(state, generation, candidates, badness, gradients)
+            generation += 1
+    finally:
+        progress.close()
+    return SearchRun(
+        candidates=np.concatenate(columns["candidates"]),
+        badness=np.concatenate(columns["badness"]),
+        values=np.concatenate(columns["values"]),
+        history={key: np.asarray(v) for key, v in history.items()},
+        evaluations=int(evaluations),
+        resumed_batches=len([g for g in stored if g < generation + 1]),
+    )

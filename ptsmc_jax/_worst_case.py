@@ -47,7 +47,7 @@ from ._execute import (
 from ._integrate import RolloutResult, step_count
 from ._samplers import BoxSampler, FixedState
 from ._scenario import ParameterRange, ScenarioSampler, set_leaves, with_nominal_model
-from ._search import METHODS, AbstractSearch, Hybrid, make_method
+from ._search import METHODS, AbstractSearch, make_method, run_search
 from ._sweep import RolloutOptions, SweepEvaluation, _describe_system, predefined_bound
 from ._validation import check_instance, check_integer, check_positive
 
@@ -169,7 +169,8 @@ class SurrogateEvaluation(AbstractEvaluation):
             checkpoint=True,
         )
         e = rollout.observations.tracking_error
-        inside = rollout.ts >= options.robustness_start - 0.5 * options.dt
+        start = options.t0 if options.robustness_start is None else options.robustness_start
+        inside = rollout.ts >= start - 0.5 * options.dt
         margin = options.tolerance - jnp.sqrt(e * e + self.delta**2)
         scaled = jnp.where(inside, -margin / self.temperature, -jnp.inf)
         count = jnp.maximum(jnp.sum(inside), 1).astype(e.dtype)
@@ -426,61 +427,27 @@ def worst_case(
             outputs |= run("surrogate", surrogate, {"u": candidates}, count)
         return outputs
 
-    state = method.init(int(seed), search_space.dims)
-    stored = {} if store is None else _stored_batches(store)
-    all_candidates, all_badness, all_values = [], [], []
-    history: dict[str, list[float]] = {"evaluations": [], "wall_time_s": [], "best_value": []}
-    evaluations, generation, best = 0, 0, -math.inf
     sense = OBJECTIVES[objective]
-    reporter.start(int(budget), 0, f"worst-case ({method_name})")
-    try:
-        with backend:
-            while evaluations < budget:
-                if time_limit is not None and time.perf_counter() - wall_start > time_limit:
-                    break
-                candidates, state = method.ask(state, generation)
-                gradient_step = method.needs_gradient and (
-                    not isinstance(method, Hybrid) or method.stage_needs_gradient(state)
-                )
-                cost = 2 if gradient_step else 1
-                room = (budget - evaluations) // cost
-                if room < 1:
-                    break
-                truncated = room < len(candidates)
-                candidates = np.asarray(candidates[:room], dtype=np.float64)
-                if generation in stored:
-                    outputs = stored[generation]
-                    if not np.allclose(outputs["candidates"], candidates, rtol=0, atol=1e-12):
-                        raise ValueError(
-                            f"the stored batch {generation} in {out} is not what this search "
-                            "proposes: use another --out or delete the folder"
-                        )
-                else:
-                    outputs = evaluate(candidates, gradient_step)
-                    outputs["candidates"] = candidates
-                    if store is not None:
-                        store.save(generation, 0, len(candidates), outputs)
-                badness = _badness(objective, outputs)
-                gradients = outputs.get("gradient") if gradient_step else None
-                evaluations += cost * len(candidates)
-                all_candidates.append(candidates)
-                all_badness.append(badness)
-                all_values.append(np.asarray(outputs[objective], dtype=np.float64))
-                best = max(best, float(np.max(badness)))
-                history["evaluations"].append(evaluations)
-                history["wall_time_s"].append(time.perf_counter() - wall_start)
-                history["best_value"].append(sense * best)
-                reporter.update(cost * len(candidates))
-                if truncated:
-                    break
-                state = method.tell(state, generation, candidates, badness, gradients)
-                generation += 1
-    finally:
-        reporter.close()
 
-    candidates = np.concatenate(all_candidates)
-    badness = np.concatenate(all_badness)
-    values = np.concatenate(all_values)
+    def evaluate_batch(candidates: np.ndarray, with_gradient: bool) -> dict[str, np.ndarray]:
+        outputs = evaluate(candidates, with_gradient)
+        return outputs | {"badness": _badness(objective, outputs), "value": outputs[objective]}
+
+    with backend:
+        searched = run_search(
+            method,
+            evaluate_batch,
+            dims=search_space.dims,
+            budget=int(budget),
+            seed=int(seed),
+            store=store,
+            progress=reporter,
+            time_limit=time_limit,
+            sense=sense,
+            description=f"worst-case ({method_name})",
+        )
+    candidates, badness, values = searched.candidates, searched.badness, searched.values
+    evaluations, history = searched.evaluations, searched.history
     order = np.argsort(-np.nan_to_num(badness, nan=-np.inf), kind="stable")
     worst = int(order[0])
     chosen = _distinct(candidates, order, 6, 0.05)
@@ -500,7 +467,7 @@ def worst_case(
     meta = {
         "config": to_json(run_config) | {"extra": to_json(dict(config or {}))},
         "wall_time_s": time.perf_counter() - wall_start,
-        "resumed_batches": len([g for g in stored if g < generation + 1]),
+        "resumed_batches": searched.resumed_batches,
         **backend.describe(),
     }
     result = WorstCaseResult(
@@ -522,27 +489,6 @@ def worst_case(
     if out is not None:
         save_worst_case(out, result)
     return result
-
-
-def _stored_batches(store: ChunkStore) -> dict[int, dict[str, np.ndarray]]:
-    """The batches a previous run of this search stored, by generation (in order, up to the
-    first missing one)."""
-    from ._execute import read_arrays
-
-    found: dict[int, dict[str, np.ndarray]] = {}
-    generation = 0
-    while store.chunk_path(generation).exists():
-        try:
-            arrays = read_arrays(store.chunk_path(generation))
-        except ValueError as error:
-            store.progress.note(f"{error}; recomputing from batch {generation}")
-            break
-        arrays.pop("bounds", None)
-        found[generation] = arrays
-        generation += 1
-    if found:
-        store.progress.note(f"resuming: {len(found)} batches reused from {store.folder}")
-    return found
 
 
 def save_worst_case(out: str | Path, result: WorstCaseResult) -> None:

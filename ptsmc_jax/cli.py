@@ -30,6 +30,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
         "ptsmc_jax._cli_tune",
         "tune a controller's gains by gradient descent through the rollout",
     ),
+    "worst-case": (
+        "ptsmc_jax._cli_worst_case",
+        "search a box of scenarios for the one that breaks the predefined-time bound",
+    ),
 }
 
 #: The sub-command modules, in the order of ``ptsmc --help``.

@@ -19,3 +19,7 @@ from ._tune import (
     tuning_loss_plot as tuning_loss_plot,
     tuning_parameters_plot as tuning_parameters_plot,
 )
+from ._worst_case import (
+    convergence_figure as convergence_figure,
+    worst_trajectory_figure as worst_trajectory_figure,
+)
