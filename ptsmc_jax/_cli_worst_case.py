@@ -174,7 +174,16 @@ def run(args: argparse.Namespace) -> int:
     )
     best = results[best_method]
     if len(methods) > 1:
-        from ._execute import write_json
+        from ._execute import write_json, write_text
+
+        lines = ["method,evaluations,wall_time_s,best_value"]
+        for name, found in results.items():
+            history = found.history
+            for count, seconds, value in zip(
+                history["evaluations"], history["wall_time_s"], history["best_value"], strict=True
+            ):
+                lines.append(f"{name},{int(count)},{float(seconds)!r},{float(value)!r}")
+        write_text(out / "history.csv", "\n".join(lines) + "\n")
 
         write_json(
             out / "worst.json",

@@ -31,7 +31,9 @@ def convergence_figure(
         ax.set_xlabel(label)
         ax.set_ylabel(f"best {objective} so far" + (" [s]" if "time" in objective else ""))
         if threshold is not None:
-            ax.axhline(threshold, color="k", lw=0.8, ls="--", label=f"threshold {threshold:g}")
+            ax.axhline(
+                threshold, color="k", lw=0.8, ls="--", label=f"falsified beyond {threshold:g}"
+            )
         ax.grid(alpha=0.3)
     by_count.legend(fontsize="small")
     figure.suptitle(title or f"worst-case search: {objective}")
@@ -59,6 +61,8 @@ def worst_trajectory_figure(
         for ax in axes:
             ax.axvline(bound, color="k", lw=0.8, ls="--")
         axes[0].text(bound, 1.0, " T1 + T2", transform=axes[0].get_xaxis_transform(), va="top")
-    axes[-1].set_xlabel("t [s]")
+    for ax in axes[:-1]:
+        ax.set_xlabel("")  # one time axis, at the bottom
+    axes[-1].set_xlabel("time [s]")
     figure.suptitle(title or "worst scenario")
     return figure
