@@ -87,6 +87,25 @@ def parse_lower_bounds(text: str) -> dict[str, float]:
     }
 
 
+#: `TuneConfig`'s defaults of the flags below, for ``--help`` without importing JAX; the test
+#: suite checks them against `TuneConfig` itself.
+TUNE_DEFAULTS: dict[str, object] = {
+    "steps": 100,
+    "batch_size": 8,
+    "heldout_size": 32,
+    "seed": 0,
+    "t1": 1.0,
+    "dt": 1e-4,
+    "learning_rate": 0.05,
+    "optimizer": "adam",
+    "gradient": "reverse",
+}
+
+
+def _default(field: str) -> str:
+    return f" (default: {TUNE_DEFAULTS[field]}, TuneConfig's)"
+
+
 def register(subparsers) -> None:
     """Add the ``tune`` sub-command."""
     parser = subparsers.add_parser(
@@ -99,18 +118,29 @@ def register(subparsers) -> None:
         "loss_curve.png to --out; an interrupted run started again with the same --out "
         "continues after its last finished step (tune_state.npz).",
     )
-    parser.add_argument("--controller", choices=CONTROLLERS, default="ptntsmc")
-    parser.add_argument("--approximator", choices=APPROXIMATORS, default="enn")
+    parser.add_argument("--controller", choices=CONTROLLERS, default="ptntsmc", help="controller")
+    parser.add_argument(
+        "--approximator", choices=APPROXIMATORS, default="enn", help="approximator of f"
+    )
     parser.add_argument(
         "--steps",
         type=_positive_int,
         default=None,
         help="optimiser steps (at least 1: to evaluate gains without tuning, use "
-        "ptsmc sweep --params or ptsmc reproduce --params)",
+        "ptsmc sweep --params or ptsmc reproduce --params)" + _default("steps"),
     )
-    parser.add_argument("--batch", type=_positive_int, default=None, help="training states")
-    parser.add_argument("--heldout", type=_positive_int, default=None, help="held-out states")
-    parser.add_argument("--seed", type=_nonnegative_int, default=None, help="sampling seed")
+    parser.add_argument(
+        "--batch", type=_positive_int, default=None, help="training states" + _default("batch_size")
+    )
+    parser.add_argument(
+        "--heldout",
+        type=_positive_int,
+        default=None,
+        help="held-out states" + _default("heldout_size"),
+    )
+    parser.add_argument(
+        "--seed", type=_nonnegative_int, default=None, help="sampling seed" + _default("seed")
+    )
     parser.add_argument("--params", metavar="FILE", help="params.json with the initial gains")
     parser.add_argument(
         "--parameters",
@@ -132,11 +162,27 @@ def register(subparsers) -> None:
         "the plant's disturbance bound; 'none': no bounds)",
     )
     parser.add_argument("--config", metavar="FILE", help="TuneConfig as JSON (flags override)")
-    parser.add_argument("--t1", type=_positive_float, default=None, help="tuning horizon [s]")
-    parser.add_argument("--dt", type=_positive_float, default=None, help="tuning step [s]")
-    parser.add_argument("--learning-rate", type=_positive_float, default=None)
-    parser.add_argument("--optimizer", default=None, help="optax alias: adam, sgd, ...")
-    parser.add_argument("--gradient", choices=("reverse", "forward"), default=None)
+    parser.add_argument(
+        "--t1", type=_positive_float, default=None, help="tuning horizon [s]" + _default("t1")
+    )
+    parser.add_argument(
+        "--dt", type=_positive_float, default=None, help="tuning step [s]" + _default("dt")
+    )
+    parser.add_argument(
+        "--learning-rate",
+        type=_positive_float,
+        default=None,
+        help="optimiser step size" + _default("learning_rate"),
+    )
+    parser.add_argument(
+        "--optimizer", default=None, help="optax alias: adam, sgd, ..." + _default("optimizer")
+    )
+    parser.add_argument(
+        "--gradient",
+        choices=("reverse", "forward"),
+        default=None,
+        help="reverse or forward mode" + _default("gradient"),
+    )
     parser.add_argument("--float32", action="store_true", help="run in float32 (default float64)")
     parser.add_argument(
         "--cpus",
@@ -224,7 +270,7 @@ def run(args: argparse.Namespace) -> int:
     from ._execute import TextProgress
     from ._paper import paper_example
     from ._params import load_parameters, with_parameters
-    from ._tune import TUNE_STATE_FILE, save_tuning, tune
+    from ._tune import TUNE_STATE_FILE
 
     config = build_config(args)
     system = paper_example(args.controller, args.approximator)
@@ -246,15 +292,7 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     notes = TextProgress(enabled=False, file=sys.stdout)
     try:
-        result = tune(
-            system,
-            config=config,
-            callback=progress,
-            resume=out,
-            workers=args.workers,
-            progress=notes,
-        )
-        paths = save_tuning(out, result)
+        return _tune_and_report(args, system, config, progress, notes, out)
     except KeyboardInterrupt:
         print(
             f"ptsmc tune: interrupted; the finished steps are kept in {out / TUNE_STATE_FILE}, "
@@ -262,6 +300,21 @@ def run(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
         return 130
+
+
+def _tune_and_report(args, system, config, progress, notes, out: Path) -> int:
+    """Tune, write the files and the figure, print the summary."""
+    from ._tune import save_tuning, tune
+
+    result = tune(
+        system,
+        config=config,
+        callback=progress,
+        resume=out,
+        workers=args.workers,
+        progress=notes,
+    )
+    paths = save_tuning(out, result)
 
     import matplotlib.pyplot as plt
 

@@ -231,28 +231,46 @@ def integrate(
 ) -> Rollout:
     """Integrate ``y' = vector_field(t, y, args)`` with a fixed step and online metrics.
 
-    ``observe(t, y)`` returns an object with ``tracking_error``, ``sliding`` and ``control``
-    fields (an `Observation`); the metrics are accumulated from it at every step (``tolerance``
-    is the band of ``e``, ``sliding_tolerance`` that of ``s``, by default the same);
-    ``robustness_start`` is where the window of `Metrics.robustness` begins (default ``t0``;
-    ``T1 + T2`` for the predefined-time requirement). ``save_every=k`` saves the state and
-    observation at every k-th step and at ``t1``; ``None`` saves only the end, so memory does
-    not grow with the horizon. A state that becomes non-finite or exceeds ``state_bound`` is
-    frozen at its last good value, its metrics stop accumulating and ``result`` says why.
-    ``monitor(y)`` selects the part of the state that is checked (default: all of it); checking
-    a closed loop's plant state alone is faster per step (measured in docs/benchmarks.md) and
-    still catches a diverging approximator one step later, through the control it produces.
-    ``update(t, dt, y)``, if given, is a discrete-time map applied to the state at the start of
-    every step (and at ``t1``), before it is observed and integrated: what a sampled-data
-    controller's zero-order hold needs (`ClosedLoop.update`). ``checkpoint=True`` rematerialises
-    each step in reverse mode, and each block of ``save_every > 1`` steps too, so reverse mode
-    stores ``N / save_every + save_every`` carries (``save_every`` near ``sqrt(N)``: bounded
-    memory for long horizons). ``unroll`` steps run per iteration of the time loop
-    (``lax.scan``'s ``unroll``; states and event times the same bit for bit, sums to rounding):
-    with 2, XLA:CPU updates the ENN's centres and widths in place instead of copying both every
-    step, what `sweep` runs (faster: docs/sweeps.md); under reverse mode keep 1 (the tuning
-    gradient is slower with more: docs/tuning.md). Pure and traceable:
-    ``jit``, ``vmap`` and ``grad`` apply.
+    Pure and traceable: ``jit``, ``vmap`` and ``grad`` apply. A state that becomes non-finite or
+    exceeds ``state_bound`` is frozen at its last good value, its metrics stop accumulating and
+    ``result`` says why.
+
+    Args:
+        vector_field: ``(t, y, args) -> y'`` (diffrax's convention).
+        observe: ``(t, y) ->`` an object with ``tracking_error``, ``sliding`` and ``control``
+            fields (an [`Observation`][ptsmc_jax.Observation]); the metrics are accumulated
+            from it at every step.
+        y0: the initial state (any pytree).
+        t0: the start of the horizon.
+        t1: the end of the horizon; ``(t1 - t0) / dt`` must be a whole number of steps.
+        dt: the fixed step.
+        args: passed to ``vector_field``.
+        solver: the diffrax solver of each step (default ``diffrax.Euler()``).
+        save_every: save the state and observation every ``k``-th step and at ``t1``; ``None``
+            saves only the end, so memory does not grow with the horizon.
+        tolerance: the band of ``e`` of the settling time.
+        sliding_tolerance: the band of ``s`` of the reaching time (default ``tolerance``).
+        state_bound: the magnitude beyond which the rollout has diverged.
+        robustness_start: where the window of [`Metrics.robustness`][ptsmc_jax.Metrics]
+            begins (default ``t0``; ``T1 + T2`` for the predefined-time requirement).
+        monitor: selects the part of the state checked for divergence (default all of it);
+            checking a closed loop's plant state alone is faster per step (docs/benchmarks.md)
+            and still catches a diverging approximator one step later, through its control.
+        update: ``(t, dt, y) -> y``, a discrete-time map applied at the start of every step
+            (and at ``t1``) before the state is observed and integrated: what a sampled-data
+            controller's zero-order hold needs (`ClosedLoop.update`).
+        checkpoint: rematerialise each step in reverse mode, and each block of
+            ``save_every > 1`` steps too, so reverse mode stores ``N / save_every +
+            save_every`` carries (``save_every`` near ``sqrt(N)``: bounded memory).
+        unroll: steps per iteration of the time loop (``lax.scan``'s ``unroll``; states and
+            event times the same bit for bit, sums to rounding). `sweep` runs 2, with which
+            XLA:CPU updates the ENN's centres and widths in place (docs/sweeps.md); under
+            reverse mode keep 1 (docs/tuning.md).
+
+    Returns:
+        A [`Rollout`][ptsmc_jax.Rollout]: saved times, states and observations, the final
+        state, the [`Metrics`][ptsmc_jax.Metrics] and a
+        [`RolloutResult`][ptsmc_jax.RolloutResult] per trajectory.
     """
     num_steps = step_count(t0, t1, dt)
     check_positive("tolerance", tolerance)

@@ -54,7 +54,13 @@ from ._scenario import (
     with_scenario_seed,
 )
 from ._surface import PredefinedTimeSurface
-from ._validation import check_instance, check_integer, check_positive
+from ._validation import (
+    check_float_dtype,
+    check_instance,
+    check_integer,
+    check_positive,
+    warn_if_implicit_float32,
+)
 
 #: The columns of ``results.csv`` of a sweep that varies no leaf, in order (docs/sweeps.md
 #: describes each); a sweep that varies leaves adds one column per varied name after
@@ -363,6 +369,8 @@ def sweep(
     """
     wall_start = time.perf_counter()
     check_instance("system", system, ClosedLoop)
+    warn_if_implicit_float32()
+    check_float_dtype("system", system)
     sampler = BoxSampler() if sampler is None else sampler
     check_instance(
         "sampler",

@@ -64,12 +64,14 @@ from ._params import (
 )
 from ._validation import (
     check_callable,
+    check_float_dtype,
     check_instance,
     check_integer,
     check_interval,
     check_nonnegative,
     check_positive,
     check_real,
+    warn_if_implicit_float32,
 )
 
 # ---------------------------------------------------------------------------------------------
@@ -238,7 +240,7 @@ def resolve_lower_bounds(
     """
     if lower_bounds is None:
         name = switching_gain_name(system)
-        ell = float(system.plant.disturbance_bound())
+        ell = float(system.nominal_plant.disturbance_bound())
         if name in names and 0 < ell < math.inf:
             return {name: ell}
         return {}
@@ -1141,39 +1143,46 @@ def tune(
 ) -> TuneResult:
     """Tune the gains of ``system`` by gradient descent on the `TuningLoss` of its rollout.
 
-    ``system`` is a `ClosedLoop` or a controller name for `paper_example` (``"ptntsmc"``,
-    ``"fixed_time"``, ...). By default PT-NTSMC tunes ``K``, ``eta1``, ``eta2`` of (7), (25)
-    and the ENN rates ``lambda1..lambda4`` of (34)-(37); the fixed-time SMC ``xi1..xi4`` and
-    ``D2`` of (50)-(51) and the same rates (`DEFAULT_TUNED_PARAMETERS`); ``config.parameters``
-    names others (``alpha``, ``beta``, ``h``, ``z1``, ...), never ``T1``/``T2``. The switching
-    gain (``K``, ``D2``) stays above the plant's disturbance bound unless
-    ``config.lower_bounds`` says otherwise (`resolve_lower_bounds`).
+    By default PT-NTSMC tunes ``K``, ``eta1``, ``eta2`` of (7), (25) and the ENN rates
+    ``lambda1..lambda4`` of (34)-(37); the fixed-time SMC ``xi1..xi4`` and ``D2`` of (50)-(51)
+    and the same rates (`DEFAULT_TUNED_PARAMETERS`); ``config.parameters`` names others
+    (``alpha``, ``beta``, ``h``, ``z1``, ...), never ``T1``/``T2``. The switching gain (``K``,
+    ``D2``) stays above the disturbance bound of the controller's model of the plant unless
+    ``config.lower_bounds`` says otherwise (`resolve_lower_bounds`). Each step differentiates
+    the smooth surrogate (`smooth_surrogate`) on the training batch and applies the optimiser
+    to the unconstrained parameters; a training state whose gradient is an outlier
+    (``config.spike_factor``) is left out of that step's gradient, a step with a non-finite
+    loss is skipped (``optax.apply_if_finite``).
 
-    Each step differentiates the smooth surrogate (`smooth_surrogate`) on the training batch
-    and applies ``optimizer`` (default: the ``config.optimizer`` alias with
-    ``config.learning_rate``) to the unconstrained parameters; a training state whose gradient
-    is an outlier (``config.spike_factor``) is left out of that step's gradient, a step with a
-    non-finite loss is skipped (``optax.apply_if_finite``). ``epsilon_schedule`` overrides the
-    annealing of ``epsilon``. ``callback(step, loss, parameters)`` is called after every step.
+    Args:
+        system: a [`ClosedLoop`][ptsmc_jax.ClosedLoop], or a controller name for
+            [`paper_example`][ptsmc_jax.paper_example] (``"ptntsmc"``, ``"fixed_time"``, ...).
+        config: a [`TuneConfig`][ptsmc_jax.TuneConfig] (or a mapping of its fields).
+        optimizer: an optax transformation (default: the ``config.optimizer`` alias with
+            ``config.learning_rate``).
+        epsilon_schedule: overrides the annealing of the surrogate's ``epsilon``.
+        callback: ``callback(step, loss, parameters)``, called after every step.
+        resume: a folder where the state of the run (parameters, optimiser state, history) is
+            written atomically after every step (``tune_state.npz``); a run started again with
+            the same folder, system and configuration continues after the last finished step
+            and gives the result of an uninterrupted run (a different system or configuration
+            raises ``ValueError`` naming the settings that differ; a custom ``optimizer`` or
+            ``epsilon_schedule`` is the caller's to keep the same). ``ptsmc tune`` passes its
+            ``--out``.
+        workers: compute the training gradient in that many worker processes, each pinned to
+            one CPU and given an equal share of the batch (the executor's `Workers` backend,
+            which `sweep` uses too); ``None`` computes it in this process (docs/tuning.md,
+            "Several CPUs"). With a fixed ``TuneConfig.chunk_size`` the result is the same bit
+            for bit for any number of workers, none included.
+        progress: receives a note when a run resumes (`AbstractProgress.note`).
 
-    ``resume``: a folder where the state of the run (parameters, optimiser state, history) is
-    written atomically after every step (``tune_state.npz``); a run started again with the
-    same folder, system and configuration continues after the last finished step and gives
-    the result of an uninterrupted run (a different system or configuration raises
-    ``ValueError``; a custom ``optimizer`` or ``epsilon_schedule`` is the caller's to keep
-    the same). ``ptsmc tune`` passes its ``--out``.
+    Returns:
+        A [`TuneResult`][ptsmc_jax.TuneResult]: the tuned system and gains, the history, the
+        surrogate's and the discontinuous loop's held-out evaluations, and stats.
 
-    ``workers``: compute the training gradient in that many worker processes, each pinned to one
-    CPU of this process and given an equal share of the batch (the executor's `Workers` backend,
-    which `sweep` uses too); ``None`` computes it in this process. XLA:CPU gains nothing from a
-    second core on this loop's small kernels, separate processes do (docs/tuning.md, "Several
-    CPUs"). Each state's result depends on that state and on the shape of the chunk it is
-    computed in, so with a fixed ``TuneConfig.chunk_size`` the result is the same bit for bit
-    for any number of workers, none included; by default the chunk is each worker's share of the
-    batch, and the worker count changes the last bits. ``progress`` receives a note when a run
-    resumes (`AbstractProgress.note`; ``ptsmc tune`` prints it).
-    Raises ``ValueError`` for bad input (unknown or predefined names, invalid initial gains,
-    bad configuration).
+    Raises:
+        ValueError: for bad input (unknown or predefined names, invalid initial gains, bad
+            configuration), naming it.
     """
     config = TuneConfig() if config is None else config
     if isinstance(config, Mapping):
@@ -1195,6 +1204,8 @@ def tune(
     if isinstance(system, str):
         system = paper_example(system)
     check_instance("system", system, ClosedLoop, hint="or a controller name of paper_example")
+    warn_if_implicit_float32()
+    check_float_dtype("system", system)
     names = resolve_parameters(system, config.parameters)
     bounds = resolve_lower_bounds(system, names, config.lower_bounds)
     name = controller_name(system)

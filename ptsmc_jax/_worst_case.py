@@ -49,7 +49,13 @@ from ._samplers import BoxSampler, FixedState
 from ._scenario import ParameterRange, ScenarioSampler, set_leaves, with_nominal_model
 from ._search import METHODS, AbstractSearch, make_method, run_search
 from ._sweep import RolloutOptions, SweepEvaluation, _describe_system, predefined_bound
-from ._validation import check_instance, check_integer, check_positive
+from ._validation import (
+    check_float_dtype,
+    check_instance,
+    check_integer,
+    check_positive,
+    warn_if_implicit_float32,
+)
 
 #: The objectives and their sense: +1 maximised (larger is worse), -1 minimised.
 OBJECTIVES: dict[str, int] = {
@@ -323,6 +329,8 @@ def worst_case(
     """
     wall_start = time.perf_counter()
     check_instance("system", system, ClosedLoop)
+    warn_if_implicit_float32()
+    check_float_dtype("system", system)
     if objective not in OBJECTIVES:
         raise ValueError(
             f"objective = {objective!r} is not allowed: use one of {', '.join(OBJECTIVES)}"

@@ -155,3 +155,11 @@ def test_help_does_not_start_jax(argv):
     ).stdout
     assert output.strip().splitlines()[-1] == "False"
     assert "usage: ptsmc" in output
+
+
+def test_tune_help_defaults_are_tune_configs():
+    from ptsmc_jax._cli_tune import TUNE_DEFAULTS
+
+    config = pj.TuneConfig()
+    for field, value in TUNE_DEFAULTS.items():
+        assert getattr(config, field) == value, field
