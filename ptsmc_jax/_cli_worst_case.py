@@ -67,6 +67,14 @@ def register(subparsers) -> None:
     parser.add_argument("--dt", type=float, default=1e-3, metavar="DT", help="step [s]")
     parser.add_argument("--tolerance", type=float, default=1e-2, help="band of |e| [rad]")
     parser.add_argument(
+        "--requirement-start",
+        type=float,
+        default=None,
+        metavar="T",
+        help="where the requirement's window starts [s] (default: T1 + T2 of the PT-NTSMC; "
+        "needed for the other controllers, which have no predefined bound)",
+    )
+    parser.add_argument(
         "--time-limit",
         type=float,
         default=None,
@@ -155,6 +163,7 @@ def run(args: argparse.Namespace) -> int:
                 t1=args.t1,
                 dt=args.dt,
                 tolerance=args.tolerance,
+                requirement_start=args.requirement_start,
                 time_limit=args.time_limit,
                 out=folder,
                 workers=args.workers,
@@ -223,6 +232,7 @@ _REPLAYED = (
     "t1",
     "dt",
     "tolerance",
+    "requirement_start",
     "float32",
 )
 
@@ -284,4 +294,13 @@ def replay(path: str | Path):
     x0 = (scenario.pop("x1_0"), scenario.pop("x2_0"))
     if scenario:
         system = set_leaves(with_nominal_model(system), scenario)
-    return simulate(system, x0, t1=args.t1, dt=args.dt, tolerance=args.tolerance, throw=False)
+    start = report.get("config", {}).get("requirement_start")
+    return simulate(
+        system,
+        x0,
+        t1=args.t1,
+        dt=args.dt,
+        tolerance=args.tolerance,
+        robustness_start=start,
+        throw=False,
+    )

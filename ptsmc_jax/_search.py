@@ -118,15 +118,16 @@ def unit_points(seed: int, indices: np.ndarray, dims: int, design: str) -> np.nd
 
 
 @functools.cache
-def _cma_es(population_size: int, dims: int, sigma: float):
-    """evosax's CMA-ES with jitted ``ask``/``tell`` (built once per shape), and its params."""
+def _cma_es(population_size: int, dims: int):
+    """evosax's CMA-ES with jitted ``ask``/``tell`` (built once per shape), and its default
+    params (the initial width goes in as a parameter, so every width shares the programs)."""
     try:
         from evosax.algorithms import CMA_ES
     except ImportError:  # pragma: no cover (evosax is in the dev and search extras)
         raise ValueError("method 'cmaes' needs evosax: pip install 'ptsmc_jax[search]'") from None
     with jax.numpy_dtype_promotion("standard"):  # evosax mixes bools, ints and floats
         strategy = CMA_ES(population_size=population_size, solution=jnp.zeros(dims))
-        params = strategy.default_params.replace(std_init=sigma)
+        params = strategy.default_params
     jitted = types.SimpleNamespace(
         init=jax.jit(strategy.init), ask=jax.jit(strategy.ask), tell=jax.jit(strategy.tell)
     )
@@ -149,7 +150,8 @@ class CMAES(AbstractSearch):
         check_positive("sigma", self.sigma)
 
     def _strategy(self, dims: int):
-        return _cma_es(self.population_size, dims, float(self.sigma))
+        strategy, params = _cma_es(self.population_size, dims)
+        return strategy, params.replace(std_init=jnp.asarray(float(self.sigma)))
 
     def init(self, seed: int, dims: int) -> Any:
         """evosax's initial state around ``mean``."""
@@ -158,6 +160,9 @@ class CMAES(AbstractSearch):
         key = jax.random.key(int(seed))
         with jax.numpy_dtype_promotion("standard"):
             es_state = strategy.init(key, mean, params)
+        # evosax's initial state has weakly typed leaves, the state after a tell does not:
+        # strong types here, or the jitted ask and tell compile again on generations 1 and 2.
+        es_state = jax.tree.map(lambda leaf: jnp.asarray(leaf, dtype=leaf.dtype), es_state)
         return {"seed": int(seed), "dims": dims, "es": es_state}
 
     def ask(self, state, generation):
@@ -226,14 +231,15 @@ class GradientAscent(AbstractSearch):
 class Hybrid(AbstractSearch):
     """Screen by sampling, then refine: ``screen`` of the budget on uniform batches of
     ``batch_size``, ``cmaes`` on CMA-ES started at the best screened point (``sigma``), the
-    rest on gradient ascent from the ``starts`` best points found so far."""
+    rest on gradient ascent from the ``starts`` best points found so far (default
+    ``batch_size``, so every stage evaluates batches of one shape and compiles once)."""
 
     budget: int = 1024
     batch_size: int = 64
     screen: float = 0.5
     cmaes: float = 0.3
     sigma: float = 0.1
-    starts: int = 8
+    starts: int | None = None
     learning_rate: float = 0.02
     name: str = "hybrid"
 
@@ -287,7 +293,8 @@ class Hybrid(AbstractSearch):
                 return self._start(state, "cmaes", method)
             state = {**state, "stage": "cmaes"}
         if state["stage"] == "cmaes" and used >= (self.screen + self.cmaes) * budget:
-            order = np.argsort(-_finite(state["seen_badness"]))[: self.starts]
+            starts = self.batch_size if self.starts is None else self.starts
+            order = np.argsort(-_finite(state["seen_badness"]))[:starts]
             method = GradientAscent(
                 starts=len(order),
                 learning_rate=self.learning_rate,

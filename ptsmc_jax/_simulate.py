@@ -56,6 +56,7 @@ def _simulate(
     tolerance: float,
     sliding_tolerance: float | None,
     state_bound: float,
+    robustness_start: float | None,
     checkpoint: bool,
     throw: bool,
 ) -> Response:
@@ -69,6 +70,7 @@ def _simulate(
         tolerance=tolerance,
         sliding_tolerance=sliding_tolerance,
         state_bound=state_bound,
+        robustness_start=robustness_start,
         checkpoint=checkpoint,
     )
     observation = rollout.observations
@@ -103,6 +105,7 @@ def simulate(
     tolerance: float = 1e-2,
     sliding_tolerance: float | None = None,
     state_bound: float = 1e8,
+    robustness_start: float | None = None,
     checkpoint: bool = False,
     throw: bool = True,
 ) -> Response:
@@ -131,6 +134,8 @@ def simulate(
         sliding_tolerance: The band of the reaching time of ``s``; ``None``: ``tolerance``.
         state_bound: The magnitude of a state component beyond which the rollout is declared
             diverged.
+        robustness_start: Where the window of the robustness of the predefined-time
+            requirement begins (``metrics.robustness``); ``None``: ``t0``.
         checkpoint: Rematerialise the steps in reverse mode (bounded memory for gradients
             through long horizons; see [integrate][ptsmc_jax.integrate]).
         throw: Raise if the rollout diverged. With ``False`` the response's ``result`` and
@@ -170,6 +175,7 @@ def simulate(
         float(tolerance),
         None if sliding_tolerance is None else float(sliding_tolerance),
         float(state_bound),
+        None if robustness_start is None else float(robustness_start),
         checkpoint,
         throw,
     )

@@ -54,6 +54,7 @@ from ._validation import (
     check_instance,
     check_integer,
     check_positive,
+    check_real,
     warn_if_implicit_float32,
 )
 
@@ -309,7 +310,8 @@ def worst_case(
         dt: the fixed step.
         tolerance: the band of ``|e|``.
         requirement_start: where the requirement's window starts (default ``T1 + T2`` of a
-            PT-NTSMC, else ``t0``).
+            PT-NTSMC; required for a controller without a predefined bound, since from ``t0``
+            on the initial error alone falsifies it).
         solver: the diffrax solver (default Euler).
         state_bound: the magnitude beyond which a rollout has diverged.
         chunk_size: candidates per compiled call (default the batch).
@@ -358,7 +360,13 @@ def worst_case(
     system.check_rollout(float(dt))
     check_positive("tolerance", tolerance)
     bound = predefined_bound(system)
-    start = (bound if bound is not None else t0) if requirement_start is None else requirement_start
+    if requirement_start is None and bound is None and objective == "robustness":
+        raise ValueError(
+            "requirement_start is needed: the controller has no predefined bound T1 + T2 to "
+            "start the requirement's window at (e.g. requirement_start=1.0, the PT-NTSMC's)"
+        )
+    start = (t0 if bound is None else bound) if requirement_start is None else requirement_start
+    check_real("requirement_start", start)
     options = RolloutOptions(
         t0=float(t0),
         t1=float(t1),
@@ -414,12 +422,12 @@ def worst_case(
             target,
             lambda a, b: (jax.tree.map(lambda leaf: leaf[a:b], batch), {}),
             count=count,
-            chunk_size=chunk_size or count,
+            chunk_size=chunk_size or int(batch_size),
             backend=backend,
-            runner=runners.get(f"{kind}{count}"),
+            runner=runners.get(kind),
         )
         if execution.runner is not None:
-            runners[f"{kind}{count}"] = execution.runner
+            runners[kind] = execution.runner
         return execution.arrays
 
     def evaluate(candidates: np.ndarray, with_gradient: bool) -> dict[str, np.ndarray]:

@@ -75,7 +75,8 @@ def execute(
 ) -> Execution:
     """``evaluation(shared, batch)`` over ``count`` items, ``chunk_size`` at a time.
 
-    Every chunk is padded to ``chunk_size`` items (the last one repeats its last item), so
+    Every chunk is padded to ``chunk_size`` items (the last one repeats its last item, also
+    when ``count`` is smaller than one chunk), so
     one program serves all of them and an item's result does not depend on where its chunk
     boundaries fall beyond the chunk size. With ``store``, finished chunks are written as
     they come and reused when found (`ChunkStore.load`), and the reuse is noted. ``runner``
@@ -85,7 +86,9 @@ def execute(
     """
     check_integer("count", count, lower=1)
     check_integer("chunk_size", chunk_size, lower=1)
-    chunk_size = min(int(chunk_size), int(count))
+    # No min(chunk_size, count): a call with fewer items than a chunk is padded to the chunk's
+    # shape, so it reuses the program of full chunks (a search's last, shorter batch).
+    chunk_size = int(chunk_size)
     progress = NoProgress() if progress is None else progress
     bounds = chunk_bounds(int(count), chunk_size)
     finished: dict[int, dict[str, np.ndarray]] = {}
