@@ -109,7 +109,6 @@ def execute(
     collected = dict(finished)
     computed = 0
     compile_time = None
-    start_time = time.perf_counter()
     try:
         if todo and runner is None:
             example, _ = items(*bounds[todo[0]])
@@ -117,6 +116,7 @@ def execute(
             compile_time = runner.compile_time
         elif runner is not None:
             compile_time = 0.0
+        start_time = time.perf_counter()  # the run time excludes compilation
         parallel = backend.parallelism
         for first in range(0, len(todo), parallel):
             group = todo[first : first + parallel]
@@ -134,7 +134,7 @@ def execute(
                 progress.update(stop - start)
     finally:
         progress.close()
-    run_time = time.perf_counter() - start_time
+    run_time = time.perf_counter() - start_time if todo else 0.0
     names = list(collected[0])
     arrays = {
         name: np.concatenate([collected[i][name] for i in range(len(bounds))]) for name in names
