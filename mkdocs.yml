@@ -49,6 +49,8 @@ nav:
   - Departures from the print: departures.md
   - Defaults and their reasons: defaults.md
   - Settling-time sweeps: sweeps.md
+  - Robustness: robustness.md
+  - Worst-case search: worst_case.md
   - Gain tuning: tuning.md
   - Benchmarks: benchmarks.md
   - API:
@@ -57,3 +59,4 @@ nav:
       - Surfaces, reaching laws, controllers: api/controllers.md
       - Approximators and adaptive laws: api/approximators.md
       - Closed loop, simulate, metrics: api/simulate.md
+      - Worst-case search: api/search.md
