@@ -180,6 +180,10 @@ class RolloutOptions:
     state_bound: float
     robustness_start: float | None = None
 
+    def rollout_options(self) -> dict[str, Any]:
+        """The keyword arguments of `ClosedLoop.rollout` (and `integrate`) they stand for."""
+        return {field.name: getattr(self, field.name) for field in dataclasses.fields(self)}
+
 
 class SweepEvaluation(AbstractEvaluation):
     """The metrics of one chunk of scenarios: for each, the system with the scenario's leaves
@@ -208,19 +212,7 @@ class SweepEvaluation(AbstractEvaluation):
             reference = system.reference(options.t0)
             offset = jnp.stack([reference.position, reference.velocity]).astype(points.dtype)
             x0 = points if self.coordinates == "state" else points + offset
-            rollout = system.rollout(
-                x0,
-                t0=options.t0,
-                t1=options.t1,
-                dt=options.dt,
-                solver=options.solver,
-                save_every=None,
-                tolerance=options.tolerance,
-                sliding_tolerance=options.sliding_tolerance,
-                state_bound=options.state_bound,
-                robustness_start=options.robustness_start,
-                unroll=2,
-            )
+            rollout = system.rollout(x0, **options.rollout_options(), save_every=None, unroll=2)
             metrics = rollout.metrics
             return {
                 "settling_time": metrics.settling_time,

@@ -164,17 +164,7 @@ class SurrogateEvaluation(AbstractEvaluation):
         options = self.options
         x0, values = self.space.scenario(u, jnp)
         system = set_leaves(self.system, values)
-        rollout = system.rollout(
-            x0,
-            t0=options.t0,
-            t1=options.t1,
-            dt=options.dt,
-            solver=options.solver,
-            save_every=1,
-            tolerance=options.tolerance,
-            state_bound=options.state_bound,
-            checkpoint=True,
-        )
+        rollout = system.rollout(x0, **options.rollout_options(), save_every=1, checkpoint=True)
         e = rollout.observations.tracking_error
         start = options.t0 if options.robustness_start is None else options.robustness_start
         inside = rollout.ts >= start - 0.5 * options.dt
