@@ -111,27 +111,43 @@ class SearchSpace:
         """The dimension of the unit cube."""
         return len(self.names)
 
-    def _state(self, u, xp):
+    def bounds(self) -> tuple[np.ndarray, np.ndarray, tuple[bool, ...]]:
+        """``(lower, upper, log)`` per coordinate of the unit cube, log ranges as logarithms:
+        coordinate ``j`` is ``lower[j] + (upper[j] - lower[j]) u[j]``, exponentiated where
+        ``log[j]``."""
+        lower, upper, log = [], [], []
+        if self.x0 is None:
+            assert self.x1_range is not None and self.x2_range is not None
+            for bounds in (self.x1_range, self.x2_range):
+                lower.append(float(bounds[0]))
+                upper.append(float(bounds[1]))
+                log.append(False)
+        for bounds in self.ranges:
+            scale = math.log if bounds.log else float
+            lower.append(scale(bounds.low))
+            upper.append(scale(bounds.high))
+            log.append(bool(bounds.log))
+        return np.asarray(lower, np.float64), np.asarray(upper, np.float64), tuple(log)
+
+    def scenario(self, u, xp=np, bounds=None) -> tuple[Any, dict[str, Any]]:
+        """``(x0, {name: value})`` of unit-cube points ``u`` (NumPy, or ``jnp``: traceable and
+        differentiable). ``bounds`` are `bounds`' ``(lower, upper)``, default this box's: a
+        compiled evaluation passes them as arrays, so another box reuses its program."""
+        lower, upper, log = self.bounds()
+        if bounds is not None:
+            lower, upper = bounds
+        lower, upper = xp.asarray(lower, dtype=u.dtype), xp.asarray(upper, dtype=u.dtype)
+        coordinates = lower + (upper - lower) * u
+        if any(log):  # exp of the log axes only (exp of a wide linear axis could overflow)
+            is_log = xp.asarray(log)
+            coordinates = xp.where(is_log, xp.exp(xp.where(is_log, coordinates, 0.0)), coordinates)
+        offset = 0
         if self.x0 is not None:
             shape = (*u.shape[:-1], 2)
-            return xp.broadcast_to(xp.asarray(self.x0, dtype=u.dtype), shape), 0
-        assert self.x1_range is not None and self.x2_range is not None
-        lower = xp.asarray([self.x1_range[0], self.x2_range[0]], dtype=u.dtype)
-        upper = xp.asarray([self.x1_range[1], self.x2_range[1]], dtype=u.dtype)
-        return lower + (upper - lower) * u[..., :2], 2
-
-    def scenario(self, u, xp=np) -> tuple[Any, dict[str, Any]]:
-        """``(x0, {name: value})`` of unit-cube points ``u`` (NumPy, or ``jnp``: traceable and
-        differentiable)."""
-        x0, offset = self._state(u, xp)
-        values = {}
-        for j, bounds in enumerate(self.ranges):
-            v = u[..., offset + j]
-            if bounds.log:
-                low, high = math.log(bounds.low), math.log(bounds.high)
-                values[bounds.name] = xp.exp(low + (high - low) * v)
-            else:
-                values[bounds.name] = bounds.low + (bounds.high - bounds.low) * v
+            x0 = xp.broadcast_to(xp.asarray(self.x0, dtype=u.dtype), shape)
+        else:
+            x0, offset = coordinates[..., :2], 2
+        values = {r.name: coordinates[..., offset + j] for j, r in enumerate(self.ranges)}
         return x0, values
 
     def describe(self) -> dict[str, Any]:
@@ -154,15 +170,36 @@ class SurrogateEvaluation(AbstractEvaluation):
     ``-soft rho`` (whatever the objective: it is the direction that falsifies)."""
 
     system: ClosedLoop
+    lower: Array
+    upper: Array
     space: SearchSpace = eqx.field(static=True)
     options: RolloutOptions = eqx.field(static=True)
     temperature: float = eqx.field(static=True, default=1e-3)
     delta: float = eqx.field(static=True, default=1e-4)
 
+    @classmethod
+    def of(cls, system: ClosedLoop, space: SearchSpace, options: RolloutOptions, **kwargs):
+        """The surrogate of ``system`` over ``space``: the box's bounds are array leaves, the
+        static part is the box's shape (names, log axes), so a new box of the same shape
+        reuses the compiled surrogate."""
+        lower, upper, _ = space.bounds()
+        shape = dataclasses.replace(
+            space,
+            x1_range=None if space.x0 is not None else (0.0, 1.0),
+            x2_range=None if space.x0 is not None else (0.0, 1.0),
+            ranges=tuple(
+                dataclasses.replace(r, low=1.0, high=2.0)
+                if r.log
+                else dataclasses.replace(r, low=0.0, high=1.0)
+                for r in space.ranges
+            ),
+        )
+        return cls(system, jnp.asarray(lower), jnp.asarray(upper), shape, options, **kwargs)
+
     def badness(self, u: Array) -> Array:
         """``-soft rho`` of one unit-cube point."""
         options = self.options
-        x0, values = self.space.scenario(u, jnp)
+        x0, values = self.space.scenario(u, jnp, bounds=(self.lower, self.upper))
         system = set_leaves(self.system, values)
         rollout = system.rollout(x0, **options.rollout_options(), save_every=1, checkpoint=True)
         e = rollout.observations.tracking_error
@@ -357,6 +394,11 @@ def worst_case(
         )
     start = (t0 if bound is None else bound) if requirement_start is None else requirement_start
     check_real("requirement_start", start)
+    if objective == "robustness" and not t0 <= float(start) <= t1:
+        raise ValueError(
+            f"requirement_start = {start!r} is not allowed: the requirement's window must start "
+            f"within the horizon [{t0!r}, {t1!r}] (a longer t1, or an earlier start)"
+        )
     options = RolloutOptions(
         t0=float(t0),
         t1=float(t1),
@@ -401,9 +443,7 @@ def worst_case(
     evaluation = SweepEvaluation(system=system, options=options, coordinates="state", seeded=False)
     from ._tune import smooth_surrogate
 
-    surrogate = SurrogateEvaluation(
-        system=smooth_surrogate(system, epsilon), space=search_space, options=options
-    )
+    surrogate = SurrogateEvaluation.of(smooth_surrogate(system, epsilon), search_space, options)
     names = tuple(r.name for r in search_space.ranges)
     runners: dict[str, Runner] = {}
 

@@ -99,7 +99,7 @@ def test_linear_smc_worst_is_at_the_largest_radius(linear):
 def test_a_box_with_a_diverging_state_is_found_to_diverge():
     exact = pj.paper_example("ptntsmc", "exact")
     box = pj.BoxSampler(x1_range=(-1e3, 1e3), x2_range=(-1e3, 1e3))
-    found = pj.worst_case(exact, box, method="random", budget=16, batch_size=16, t1=0.5, dt=0.05)
+    found = pj.worst_case(exact, box, method="random", budget=16, batch_size=16, t1=1.5, dt=0.05)
     assert found.diverged and found.falsified is True
     assert found.value == -np.inf  # the robustness of a diverged trajectory
 
@@ -118,10 +118,10 @@ def test_surrogate_gradient_matches_finite_differences():
     from ptsmc_jax._worst_case import SearchSpace
 
     options = RolloutOptions(0.0, 0.3, DT, pj_euler(), BAND, None, 1e8, 0.1)
-    surrogate = SurrogateEvaluation(
-        system=smooth_surrogate(pj.with_nominal_model(exact), 0.05),
-        space=SearchSpace.from_sampler(space),
-        options=options,
+    surrogate = SurrogateEvaluation.of(
+        smooth_surrogate(pj.with_nominal_model(exact), 0.05),
+        SearchSpace.from_sampler(space),
+        options,
         temperature=1e-2,
     )
     u = jnp.array([0.3, 0.6, 0.4])
