@@ -177,10 +177,7 @@ def run(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
         return 130
-    best_method = min(
-        results,
-        key=lambda m: -_badness_of(results[m].objective, results[m].value, results[m].diverged),
-    )
+    best_method = max(results, key=lambda m: results[m].badness)
     best = results[best_method]
     if len(methods) > 1:
         from ._execute import write_json, write_text
@@ -235,12 +232,6 @@ _REPLAYED = (
     "requirement_start",
     "float32",
 )
-
-
-def _badness_of(objective: str, value: float, diverged: bool) -> float:
-    from ._worst_case import OBJECTIVES
-
-    return math.inf if diverged else OBJECTIVES[objective] * value
 
 
 def _figures(out: Path, results: dict, best, args: argparse.Namespace) -> None:

@@ -19,17 +19,16 @@ import abc
 import dataclasses
 import math
 import re
-from collections.abc import Callable
 from typing import Any
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.core import Tracer
 from jaxtyping import Array, ArrayLike
 
 from ._validation import (
+    _short_repr,
     check_finite,
     check_instance,
     check_integer,
@@ -37,49 +36,8 @@ from ._validation import (
     check_nonnegative,
     check_positive,
     real_array,
+    seed_array,
 )
-
-_INT32_MAX = 2**31 - 1
-
-
-def _short_repr(value, limit: int = 80) -> str:
-    text = repr(value)
-    return text if len(text) <= limit else text[: limit - 3] + "..."
-
-
-def seed_array(name: str) -> Callable[[Any], jax.Array]:
-    """A field converter to an ``int32`` array leaf holding seeds in ``[0, 2^31 - 1]``.
-
-    Accepts a Python or NumPy integer, or an integer array (a batch of seeds, to be mapped with
-    ``jax.vmap``); a traced integer passes through (cast to ``int32``). Raises ``ValueError``
-    naming ``name`` for anything else: a float (even ``2.0``), a bool, a string, ``None``, or
-    an integer outside ``[0, 2^31 - 1]``.
-    """
-
-    def refuse(value) -> ValueError:
-        return ValueError(
-            f"{name} = {_short_repr(value)} is not allowed: {name} must be an integer in "
-            f"[0, {_INT32_MAX}] (or an array of them)"
-        )
-
-    def convert(value) -> jax.Array:
-        if isinstance(value, Tracer):
-            if value.dtype.kind not in ("i", "u"):
-                raise refuse(value)
-            return value.astype(jnp.int32)
-        if isinstance(value, bool | np.bool_ | str | bytes) or value is None:
-            raise refuse(value)
-        try:
-            array = np.asarray(value)
-        except (TypeError, ValueError):
-            raise refuse(value) from None
-        if array.dtype.kind not in ("i", "u"):
-            raise refuse(value)
-        if array.size and (array.min() < 0 or array.max() > _INT32_MAX):
-            raise refuse(value)
-        return jnp.asarray(array, dtype=jnp.int32)
-
-    return convert
 
 
 def _output_dtype(x: ArrayLike):

@@ -21,21 +21,7 @@ import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike
 
-from ._validation import _concrete, check_nonnegative, real_array
-
-
-def _integer_array(name: str):
-    import numpy as np
-    from jax.core import Tracer
-
-    def convert(value) -> Array:
-        if isinstance(value, Tracer):
-            return value
-        if isinstance(value, bool) or np.asarray(value).dtype.kind not in "iu":
-            raise ValueError(f"{name} = {value!r} is not allowed: {name} must be an integer")
-        return jnp.asarray(value, dtype=jnp.int32)
-
-    return convert
+from ._validation import _concrete, check_nonnegative, real_array, seed_array
 
 
 class Actuator(eqx.Module):
@@ -80,7 +66,7 @@ class SampledData(eqx.Module):
 
     period: Array = eqx.field(converter=real_array("period"), default=1e-3)
     noise: Array = eqx.field(converter=real_array("noise"), default=0.0)
-    seed: Array = eqx.field(converter=_integer_array("seed"), default=0)
+    seed: Array = eqx.field(converter=seed_array("seed"), default=0)
 
     def __check_init__(self):
         value = _concrete("period", self.period)

@@ -144,10 +144,6 @@ def check_leaf_name(system: Any, name: str) -> str:
     close = difflib.get_close_matches(canonical, list(paths), n=3, cutoff=0.6)
     hint = f"; did you mean {', '.join(close)}?" if close else ""
     scalar = [path for path, leaf in paths.items() if np.shape(leaf) == ()]
-    return _raise_unknown(name, hint, scalar)
-
-
-def _raise_unknown(name: str, hint: str, scalar: list[str]) -> str:
     shown = ", ".join(path for path in scalar if not path.startswith("approximator."))
     raise ValueError(
         f"leaf {name!r} is not allowed: the system has no leaf of that name{hint} "

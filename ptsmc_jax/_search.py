@@ -15,7 +15,6 @@ import abc
 import dataclasses
 import functools
 import types
-import warnings
 from typing import Any
 
 import jax
@@ -23,7 +22,6 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from ._samplers import uniform_samples
 from ._validation import check_integer, check_positive
 
 #: Badness used in place of ``inf`` (a divergence, a never-settled state) where arithmetic
@@ -45,6 +43,11 @@ class AbstractSearch(abc.ABC):
     the (smooth surrogate's) badness."""
 
     needs_gradient: bool = False
+
+    def wants_gradient(self, state: Any) -> bool:
+        """Whether the next batch's `tell` needs gradients (``needs_gradient``, unless a
+        method decides per batch, as `Hybrid` does)."""
+        return self.needs_gradient
 
     @abc.abstractmethod
     def init(self, seed: int, dims: int) -> Any:
@@ -103,18 +106,13 @@ class RandomSearch(AbstractSearch):
 
 
 def unit_points(seed: int, indices: np.ndarray, dims: int, design: str) -> np.ndarray:
-    """Points ``indices`` of a uniform (threefry, per index) or scrambled Sobol design."""
-    if design == "sobol":
-        from scipy.stats import qmc
+    """Points ``indices`` of a uniform (threefry, per index, streams independent of the
+    scenario samplers') or scrambled Sobol design: the scenario layer's own designs."""
+    from ._scenario import _sobol, _stream_uniforms
 
-        engine = qmc.Sobol(d=dims, scramble=True, rng=seed)
-        if indices[0]:
-            engine.fast_forward(int(indices[0]))
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", UserWarning)
-            return engine.random(len(indices))
-    columns = [uniform_samples(seed, indices, stream=101 + j) for j in range((dims + 1) // 2)]
-    return np.concatenate(columns, axis=1)[:, :dims]
+    if design == "sobol":
+        return _sobol(dims, seed, np.asarray(indices))
+    return _stream_uniforms(seed, np.asarray(indices), dims, stream=101)
 
 
 @functools.cache
@@ -252,11 +250,6 @@ class Hybrid(AbstractSearch):
                 "of the budget with 0 < screen and screen + cmaes <= 1"
             )
 
-    @property
-    def needs_gradient(self) -> bool:  # pyright: ignore[reportIncompatibleVariableOverride]
-        """Only the last stage; the driver asks `stage_needs_gradient` per batch."""
-        return True
-
     def init(self, seed: int, dims: int) -> Any:
         """Stage 1's state; the best points seen are kept for the later stages."""
         screen = RandomSearch(batch_size=self.batch_size)
@@ -272,8 +265,8 @@ class Hybrid(AbstractSearch):
             "seen_badness": np.zeros((0,)),
         }
 
-    def stage_needs_gradient(self, state) -> bool:
-        """Whether the next batch is a gradient step."""
+    def wants_gradient(self, state) -> bool:
+        """Only the last stage's batches are gradient steps."""
         return state["stage"] == "gradient"
 
     def ask(self, state, generation):
@@ -434,8 +427,7 @@ def run_search(
             if time_limit is not None and time.perf_counter() - start > time_limit:
                 break
             candidates, state = method.ask(state, generation)
-            stage = getattr(method, "stage_needs_gradient", None)
-            gradient_step = method.needs_gradient and (stage is None or stage(state))
+            gradient_step = method.wants_gradient(state)
             cost = 2 if gradient_step else 1
             room = (budget - evaluations) // cost
             if room < 1:

@@ -256,6 +256,12 @@ class WorstCaseResult:
     values: np.ndarray
     meta: dict[str, Any]
 
+    @property
+    def badness(self) -> float:
+        """The value oriented so that larger is worse (``inf`` for a divergence): what ranks
+        the results of several searches."""
+        return math.inf if self.diverged else OBJECTIVES[self.objective] * self.value
+
     def report(self) -> dict[str, Any]:
         """The content of worst.json."""
         return {

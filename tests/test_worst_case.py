@@ -215,7 +215,8 @@ def test_interrupted_search_resumes_to_the_same_result(enn, hybrid, tmp_path, mo
 
 
 def test_online_robustness_equals_rtamt_on_saved_trajectories(enn):
-    rtamt = pytest.importorskip("rtamt")
+    import rtamt  # in the dev extra: the README's test command installs it
+
     start, horizon = 0.5, 0.8
     for x0 in ((0.5, 0.0), (1.5, -2.0), (-1.0, 3.0)):
         response = pj.simulate(enn, x0, t1=horizon, dt=DT, throw=False)

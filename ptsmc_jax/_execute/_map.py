@@ -80,9 +80,10 @@ def execute(
     one program serves all of them and an item's result does not depend on where its chunk
     boundaries fall beyond the chunk size. With ``store``, finished chunks are written as
     they come and reused when found (`ChunkStore.load`), and the reuse is noted. ``runner``
-    reuses a compiled evaluation across calls (a tuning run's steps); otherwise the backend
-    compiles one (from its own cache when the structure was seen before). The backend must
-    be entered by the caller if it needs it (`Workers`).
+    reuses a compiled evaluation across calls (a tuning run's steps; it keeps the arrays of the
+    evaluation it was compiled with, so what changes between calls goes in ``shared``);
+    otherwise the backend compiles one (from its own cache when the structure was seen
+    before). The backend must be entered by the caller if it needs it (`Workers`).
     """
     check_integer("count", count, lower=1)
     check_integer("chunk_size", chunk_size, lower=1)
@@ -92,9 +93,17 @@ def execute(
     progress = NoProgress() if progress is None else progress
     bounds = chunk_bounds(int(count), chunk_size)
     finished: dict[int, dict[str, np.ndarray]] = {}
+    # Chunks made early (the store needs the record's names, the compiler an example) are kept
+    # for the loop, so that no chunk's items are made twice.
+    early: dict[int, tuple[PyTree, dict[str, np.ndarray]]] = {}
+
+    def peek(i: int) -> tuple[PyTree, dict[str, np.ndarray]]:
+        if i not in early:
+            early[i] = items(*bounds[i])
+        return early[i]
+
     if store is not None:
-        first_batch, first_record = items(*bounds[0])
-        del first_batch
+        _, first_record = peek(0)
         finished = store.load(bounds, list(first_record))
         finished = _agree_on_finished(finished, len(bounds))
         if finished:
@@ -111,7 +120,7 @@ def execute(
     compile_time = None
     try:
         if todo and runner is None:
-            example, _ = items(*bounds[todo[0]])
+            example, _ = peek(todo[0])
             runner = backend.compile(evaluation, shared, _pad(example, chunk_size))
             compile_time = runner.compile_time
         elif runner is not None:
@@ -120,7 +129,7 @@ def execute(
         parallel = backend.parallelism
         for first in range(0, len(todo), parallel):
             group = todo[first : first + parallel]
-            made = [items(*bounds[i]) for i in group]
+            made = [early.pop(i) if i in early else items(*bounds[i]) for i in group]
             assert runner is not None
             results = runner(shared, [_pad(batch, chunk_size) for batch, _ in made])
             for i, (_, record), result in zip(group, made, results, strict=True):
