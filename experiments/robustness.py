@@ -39,7 +39,6 @@ Usage: ``python experiments/robustness.py [--out docs/figures] [--docs docs/robu
 
 import argparse
 import dataclasses
-import json
 import math
 import os
 import time
@@ -63,6 +62,7 @@ from matplotlib.colors import Normalize  # noqa: E402
 from matplotlib.patches import Patch, Rectangle  # noqa: E402
 
 import ptsmc_jax as pt  # noqa: E402
+from ptsmc_jax._execute import to_json, write_json  # noqa: E402 (the one JSON encoder)
 
 ROOT = Path(__file__).resolve().parents[1]
 LABELS = {"ptntsmc": "PT-NTSMC (24)", "fixed_time": "fixed-time SMC (51)"}
@@ -219,23 +219,6 @@ def status(cell: dict[str, Any], bound: float) -> str:
     if cell["not_settled"]:
         return "not settled"
     return "over" if cell["worst"] > bound else "held"
-
-
-def jsonable(value: Any) -> Any:
-    """Floats as numbers, ``inf``/``nan`` as ``None``; arrays as lists."""
-    if isinstance(value, dict):
-        return {str(k): jsonable(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [jsonable(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return jsonable(value.tolist())
-    if isinstance(value, np.bool_ | bool):
-        return bool(value)
-    if isinstance(value, np.integer):
-        return int(value)
-    if isinstance(value, float | np.floating):
-        return float(value) if math.isfinite(value) else None
-    return value
 
 
 def seconds(value: float | None) -> str:
@@ -1554,23 +1537,23 @@ def main() -> None:
         config, results, bound, ROOT / config.docs_page, figures, wall_time, cpu_time, args.quick
     )
     summary = {
-        "config": jsonable(dataclasses.asdict(config)),
+        "config": to_json(dataclasses.asdict(config)),
         "quick": args.quick,
         "predefined_bound": bound,
         "conventions": {
             "settling_time": (
-                f"seconds; null where not settled: the sweep's settling time was inf or left "
+                f'seconds; "inf" where not settled: the sweep\'s settling time was inf or left '
                 f"less than confirm = {config.confirm:g} s of the horizon in the band"
             ),
-            "raw_settling_time": "the sweep's own settling time (null: inf)",
+            "raw_settling_time": "the sweep's own settling time",
             "cells": "worst settling time of a group of states, with not_settled/diverged counts",
         },
-        "results": jsonable(results),
+        "results": to_json(results),
         "timings_s": timings,
         "wall_time_s": time.perf_counter() - start,
         "cpu_time_s": cpu_time,
     }
-    (figures / "robustness.json").write_text(json.dumps(summary, indent=1) + "\n")
+    write_json(figures / "robustness.json", summary)
     print(f"wrote {config.docs_page} and {figures / 'robustness'} in {wall_time:.0f} s")
 
 
