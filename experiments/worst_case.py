@@ -42,7 +42,6 @@ shared CPU cores.
 
 import argparse
 import dataclasses
-import json
 import math
 import os
 import re
@@ -65,6 +64,7 @@ import numpy as np  # noqa: E402
 from matplotlib.axes import Axes  # noqa: E402
 
 import ptsmc_jax as pt  # noqa: E402
+from ptsmc_jax._execute import to_json, write_json  # noqa: E402 (the one JSON encoder)
 from ptsmc_jax.plotting import (  # noqa: E402
     control_plot,
     error_plot,
@@ -320,23 +320,6 @@ def sampler_of(box, ranges: tuple[pt.ParameterRange, ...]) -> pt.ScenarioSampler
     """The box searched."""
     initial = pt.BoxSampler(x1_range=box[0], x2_range=box[1])
     return pt.ScenarioSampler(initial, pt.ParameterSampler(ranges) if ranges else None)
-
-
-def jsonable(value: Any) -> Any:
-    """Floats as numbers, ``inf``/``nan`` as strings; arrays as lists."""
-    if isinstance(value, dict):
-        return {str(k): jsonable(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [jsonable(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return jsonable(value.tolist())
-    if isinstance(value, np.bool_ | bool):
-        return bool(value)
-    if isinstance(value, np.integer):
-        return int(value)
-    if isinstance(value, float | np.floating):
-        return float(value) if math.isfinite(value) else str(float(value))
-    return value
 
 
 def number(value: float | None, digits: int = 3) -> str:
@@ -889,8 +872,8 @@ def write_page(
         + (f", {', '.join(missed)} do not" if found and missed else "")
         + f"; the lowest ρ = {number(lowest)} rad is found by {' and '.join(best)}. Wall "
         "times include compilation, which searches of one process share (the first search "
-        "of a kind pays it; the gradient stage's surrogate is compiled again for every box "
-        "searched).",
+        "of a kind pays it, and a box of another shape compiles the gradient stage's "
+        "surrogate again).",
         "",
         "| method | worst ρ (rad) | falsified | worst scenario | wall time |",
         "|---|---|---|---|---|",
@@ -1066,11 +1049,11 @@ def main() -> None:
         command,
     )
     record = {
-        "config": jsonable(dataclasses.asdict(config)),
+        "config": to_json(dataclasses.asdict(config)),
         "quick": args.quick,
         "requirement_start": start,
         "margins": margins,
-        "cases": [jsonable(dataclasses.asdict(case)) for case in cases],
+        "cases": [to_json(dataclasses.asdict(case)) for case in cases],
         "conventions": {
             "robustness": (
                 f"rad; min over t >= {start:g} s of (tolerance - |e(t)|); '-inf': diverged"
@@ -1091,12 +1074,12 @@ def main() -> None:
                 "robustness search's worst scenario"
             ),
         },
-        "results": jsonable(results),
-        "comparison": jsonable(comparison),
+        "results": to_json(results),
+        "comparison": to_json(comparison),
         "timings_s": timings,
         "wall_time_s": time.perf_counter() - start_time,
     }
-    (figures / "worst_case.json").write_text(json.dumps(record, indent=1) + "\n")
+    write_json(figures / "worst_case.json", record)
     print(f"wrote {config.docs_page} and {figures / 'worst_case'} in {wall_time:.0f} s")
 
 
