@@ -52,22 +52,19 @@ def _setup(args):
     import jax.numpy as jnp
 
     import ptsmc_jax as pj
-    from ptsmc_jax._params import get_parameters
-    from ptsmc_jax._tune import (
-        _RolloutSpec,
-        checkpoint_block,
+    from ptsmc_jax._params import (
+        get_parameters,
         resolve_lower_bounds,
         resolve_parameters,
-        sample_initial_states,
-        step_count,
         to_unconstrained,
     )
+    from ptsmc_jax._tune import _RolloutSpec, checkpoint_block, sample_initial_states, step_count
 
     system = pj.paper_example(args.controller)
     names = resolve_parameters(system, None)
     bounds = resolve_lower_bounds(system, names, None)  # what `tune` keeps by default
     values = {k: float(v) for k, v in get_parameters(system).items()}
-    u0 = to_unconstrained(names, values, bounds)
+    u0 = to_unconstrained(system, names, values, bounds)
     config = pj.TuneConfig(batch_size=args.batch, heldout_size=1, seed=args.seed)
     states, _ = sample_initial_states(config)
     steps = step_count(0.0, args.t1, args.dt)
@@ -269,7 +266,31 @@ def cost(args) -> dict:
         print(json.dumps(rows[-1]), flush=True)
     ratios = _interleaved(args)
     print(json.dumps(ratios), flush=True)
-    return {"rows": rows, "interleaved": ratios, **_context(args)}
+    verdict = budget(rows, ratios)
+    for item, entry in verdict.items():
+        state = "met" if entry["met"] else "NOT met"
+        print(f"budget {item}: {entry['measured']:.3g} against {entry['budget']} ({state})")
+    return {"rows": rows, "interleaved": ratios, "budget": verdict, **_context(args)}
+
+
+#: The budget of a tuning step (docs/tuning.md): the gradient at most 8x the forward rollout
+#: of the same batch at equal resources, compiled within 30 s, within 1 GiB (256 states x 2 s).
+BUDGET = {"ratio": 8.0, "compile_seconds": 30.0, "peak_rss_mib": 1024.0}
+
+
+def budget(rows: list[dict], ratios: dict) -> dict:
+    """The default gradient (two-level reverse mode) against `BUDGET`: its interleaved time
+    over the forward's, its compile time, its process's peak resident memory."""
+    reverse = next(row for row in rows if row["mode"] == "reverse")
+    measured = {
+        "ratio": ratios["ratio"]["reverse"],
+        "compile_seconds": reverse["compile_seconds"],
+        "peak_rss_mib": reverse["peak_rss_with_compile_mib"],
+    }
+    return {
+        item: {"measured": value, "budget": BUDGET[item], "met": value <= BUDGET[item]}
+        for item, value in measured.items()
+    }
 
 
 def agreement(args) -> dict:

@@ -33,6 +33,15 @@ if TYPE_CHECKING:
         Held as Held,
         Observation as Observation,
     )
+    from ._constraints import (
+        ABOVE_ONE as ABOVE_ONE,
+        POSITIVE as POSITIVE,
+        UNIT_INTERVAL as UNIT_INTERVAL,
+        Constraint as Constraint,
+        ParameterInfo as ParameterInfo,
+        above as above,
+        parameter as parameter,
+    )
     from ._controller import (
         AbstractController as AbstractController,
         ControlOutput as ControlOutput,
@@ -86,9 +95,11 @@ if TYPE_CHECKING:
     from ._metrics import metrics_from_signals as metrics_from_signals
     from ._paper import PAPER_INITIAL_STATE as PAPER_INITIAL_STATE, paper_example as paper_example
     from ._params import (
+        declared_parameters as declared_parameters,
         get_parameters as get_parameters,
         load_parameters as load_parameters,
         parameter_names as parameter_names,
+        resolve_lower_bounds as resolve_lower_bounds,
         save_parameters as save_parameters,
         switching_gain_name as switching_gain_name,
         with_parameters as with_parameters,
@@ -116,6 +127,7 @@ if TYPE_CHECKING:
         ReferenceSample as ReferenceSample,
         SinusoidalReference as SinusoidalReference,
     )
+    from ._risk import cvar_weights as cvar_weights, risk_value as risk_value
     from ._samplers import (
         AbstractSampler as AbstractSampler,
         BoxSampler as BoxSampler,
@@ -154,13 +166,13 @@ if TYPE_CHECKING:
         sweep as sweep,
     )
     from ._tune import (
+        AdversarialConfig as AdversarialConfig,
         LossTerms as LossTerms,
         TrajectoryEvaluation as TrajectoryEvaluation,
         TuneConfig as TuneConfig,
         TuneResult as TuneResult,
         TuningLoss as TuningLoss,
         evaluate_gains as evaluate_gains,
-        resolve_lower_bounds as resolve_lower_bounds,
         smooth_surrogate as smooth_surrogate,
         tune as tune,
     )

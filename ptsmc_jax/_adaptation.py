@@ -9,10 +9,19 @@ import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike, PyTree
 
 from ._approximator import AbstractApproximator, EmotionalNN
+from ._constraints import Declarations, ParameterInfo
 from ._validation import check_bool, check_nonnegative
 
 Gate = Literal["s", "positive_part", "negated"]
 _GATES = ("s", "positive_part", "negated")
+
+#: The ENN's learning rates lambda1..lambda4 of (34)-(37), by approximator field.
+ENN_RATES = {
+    "amygdala_weights": "lambda1",
+    "orbitofrontal_weights": "lambda2",
+    "centres": "lambda3",
+    "widths": "lambda4",
+}
 
 
 def _gate(kind: str, s: Array) -> Array:
@@ -57,6 +66,20 @@ class GradientAdaptation(eqx.Module):
                 raise ValueError(f"gate given for {name!r}, which has no rate")
         self.rates = {name: jnp.asarray(rate, dtype=float) for name, rate in rates.items()}
         self.gates = {name: gates.get(name, "s") for name in rates}
+
+    def __check_init__(self):
+        # Checks the rates again after `with_parameters` sets one, by its public name.
+        for field, rate in self.rates.items():
+            check_nonnegative(ENN_RATES.get(field, f"rate of {field!r}"), rate)
+
+    def parameter_declarations(self) -> Declarations:
+        """The rates of the ENN's fields, ``lambda1..lambda4`` of (34)-(37), as positive,
+        tuned-by-default parameters; the rates of other fields are not parameters."""
+        return {
+            name: (lambda a, field=field: a.rates[field], ParameterInfo())
+            for field, name in ENN_RATES.items()
+            if field in self.rates
+        }
 
     def check_fields(self, approximator: AbstractApproximator) -> None:
         """Raise ``ValueError`` if a rate names a field the approximator does not have."""
@@ -113,10 +136,7 @@ def enn_adaptation(
     ):
         check_nonnegative(name, rate)
     fields = EmotionalNN.__dataclass_fields__
-    assert all(
-        name in fields
-        for name in ("amygdala_weights", "orbitofrontal_weights", "centres", "widths")
-    )
+    assert all(name in fields for name in ENN_RATES)
     return GradientAdaptation(
         rates={
             "amygdala_weights": lambda1,

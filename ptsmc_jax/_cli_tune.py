@@ -7,7 +7,14 @@ import os
 import sys
 from pathlib import Path
 
-from ._names import APPROXIMATORS, CONTROLLERS
+from ._cli_scenario import (
+    add_scenario_arguments,
+    build_parameter_sampler,
+    build_system,
+    check_scenario_arguments,
+    parse_x0,
+)
+from ._names import APPROXIMATORS, CONTROLLERS, SEARCH_METHODS, TUNE_METHODS
 from .cli import HelpFormatter
 
 
@@ -99,6 +106,20 @@ TUNE_DEFAULTS: dict[str, object] = {
     "learning_rate": 0.05,
     "optimizer": "adam",
     "gradient": "reverse",
+    "risk": "mean",
+    "method": "gradient",
+    "population_size": 16,
+    "sigma": 0.5,
+}
+
+#: `AdversarialConfig`'s defaults, for ``--help`` (checked against it by the test suite).
+ADVERSARIAL_DEFAULTS: dict[str, object] = {
+    "every": 10,
+    "method": "cmaes",
+    "budget": 128,
+    "batch_size": 16,
+    "add": 2,
+    "objective": "settling_time",
 }
 
 
@@ -111,12 +132,16 @@ def register(subparsers) -> None:
     parser = subparsers.add_parser(
         "tune",
         formatter_class=HelpFormatter,
-        help="tune a controller's gains by gradient descent through the rollout",
+        help="tune a controller's gains by gradient descent through the rollout (or CMA-ES, "
+        "Nelder-Mead), nominally, over scenarios or against a worst-case search",
         description="Tune gains (PT-NTSMC: K, eta1, eta2, lambda1..4 by default) on a batch of "
-        "initial states with a smooth surrogate of sign, then evaluate the discontinuous "
-        "controller on held-out states. Writes params.json, history.csv, report.json and "
-        "loss_curve.png to --out; an interrupted run started again with the same --out "
-        "continues after its last finished step (tune_state.npz).",
+        "initial states, or of scenarios (--vary, --disturbance, ...), with a smooth surrogate "
+        "of sign (--method gradient) or on the discontinuous loop (--method cmaes, "
+        "nelder-mead), minimising the mean loss or its CVaR (--risk cvar:0.1); --adversarial "
+        "adds the worst scenarios a search finds against the current gains to the batch. "
+        "Then evaluate the discontinuous controller on held-out states or scenarios. Writes "
+        "params.json, history.csv, report.json and loss_curve.png to --out; an interrupted run "
+        "started again with the same --out continues after its last finished step.",
     )
     parser.add_argument("--controller", choices=CONTROLLERS, default="ptntsmc", help="controller")
     parser.add_argument(
@@ -205,6 +230,66 @@ def register(subparsers) -> None:
         help="states per compiled gradient call (default: the batch, or an equal share per "
         "worker); fix it to get the same result for any --workers",
     )
+    parser.add_argument(
+        "--method",
+        choices=TUNE_METHODS,
+        default=None,
+        help="gradient: descent through the smooth surrogate; cmaes, nelder-mead: "
+        "gradient-free on the discontinuous loop, --steps generations or iterations"
+        + _default("method"),
+    )
+    parser.add_argument(
+        "--risk",
+        default=None,
+        metavar="mean|cvar:ALPHA",
+        help="the batch loss: the mean, or the CVaR, the mean of the worst ALPHA fraction of "
+        "the batch, ALPHA in (0, 1]" + _default("risk"),
+    )
+    parser.add_argument(
+        "--population-size",
+        type=_positive_int,
+        default=None,
+        help="--method cmaes: candidates per generation" + _default("population_size"),
+    )
+    parser.add_argument(
+        "--sigma",
+        type=_positive_float,
+        default=None,
+        help="--method cmaes, nelder-mead: initial width in the unconstrained parameters "
+        "(log-gains)" + _default("sigma"),
+    )
+    parser.add_argument(
+        "--adversarial",
+        action="store_true",
+        help="before every --adversarial-every steps, search the scenario space for the "
+        "worst scenarios against the current gains and add them to the training batch",
+    )
+    for flag, kind, help_text in (
+        ("every", _positive_int, "gradient steps between searches"),
+        ("budget", _positive_int, "rollouts per search"),
+        ("batch-size", _positive_int, "candidates per batch of a search"),
+        ("add", _positive_int, "worst distinct scenarios added per search (at most 6)"),
+    ):
+        key = flag.replace("-", "_")
+        parser.add_argument(
+            f"--adversarial-{flag}",
+            type=kind,
+            default=None,
+            help=f"--adversarial: {help_text} (default: {ADVERSARIAL_DEFAULTS[key]})",
+        )
+    parser.add_argument(
+        "--adversarial-method",
+        choices=SEARCH_METHODS,
+        default=None,
+        help=f"--adversarial: the search (default: {ADVERSARIAL_DEFAULTS['method']})",
+    )
+    parser.add_argument(
+        "--adversarial-objective",
+        default=None,
+        help="--adversarial: what the search maximises: settling_time, ise, ... or robustness "
+        f"(minimised) (default: {ADVERSARIAL_DEFAULTS['objective']})",
+    )
+    add_scenario_arguments(parser)
     parser.add_argument("--out", required=True, help="output folder")
     parser.set_defaults(run=run)
 
@@ -232,8 +317,26 @@ def build_config(args: argparse.Namespace):
         "optimizer": args.optimizer,
         "gradient": args.gradient,
         "chunk_size": args.chunk_size,
+        "method": args.method,
+        "risk": args.risk,
+        "population_size": args.population_size,
+        "sigma": args.sigma,
     }
     data |= {key: value for key, value in flags.items() if value is not None}
+    adversarial = {
+        "every": args.adversarial_every,
+        "budget": args.adversarial_budget,
+        "batch_size": args.adversarial_batch_size,
+        "add": args.adversarial_add,
+        "method": args.adversarial_method,
+        "objective": args.adversarial_objective,
+    }
+    given = {key: value for key, value in adversarial.items() if value is not None}
+    if given and not args.adversarial:
+        flags_given = ", ".join(f"--adversarial-{key.replace('_', '-')}" for key in given)
+        raise ValueError(f"{flags_given} need --adversarial")
+    if args.adversarial:
+        data["adversarial"] = dict(data.get("adversarial") or {}) | given
     if args.parameters is not None:
         data["parameters"] = tuple(n.strip() for n in args.parameters.split(",") if n.strip())
     if args.lower_bounds is not None:
@@ -268,12 +371,14 @@ def run(args: argparse.Namespace) -> int:
 
     jax.config.update("jax_enable_x64", not args.float32)
     from ._execute import TextProgress
-    from ._paper import paper_example
     from ._params import load_parameters, with_parameters
     from ._tune import TUNE_STATE_FILE
 
     config = build_config(args)
-    system = paper_example(args.controller, args.approximator)
+    args.dt = config.dt  # what --sample-period must be a multiple of
+    check_scenario_arguments(args)
+    system = build_system(args, args.controller, args.approximator)
+    scenarios = build_scenarios(args, config)
     if args.params is not None:
         named, values = load_parameters(args.params)
         if named is not None and named != args.controller:
@@ -292,7 +397,7 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     notes = TextProgress(enabled=False, file=sys.stdout)
     try:
-        return _tune_and_report(args, system, config, progress, notes, out)
+        return _tune_and_report(args, system, config, scenarios, progress, notes, out)
     except KeyboardInterrupt:
         print(
             f"ptsmc tune: interrupted; the finished steps are kept in {out / TUNE_STATE_FILE}, "
@@ -302,13 +407,27 @@ def run(args: argparse.Namespace) -> int:
         return 130
 
 
-def _tune_and_report(args, system, config, progress, notes, out: Path) -> int:
+def build_scenarios(args: argparse.Namespace, config) -> object | None:
+    """The `ScenarioSampler` of ``--vary`` and ``--x0`` (initial states uniform in the
+    configuration's box unless ``--x0``); ``None`` without either (the nominal batch)."""
+    parameters = build_parameter_sampler(args)
+    if parameters is None and args.x0 is None:
+        return None
+    from ._samplers import FixedState
+    from ._scenario import ScenarioSampler
+
+    initial = FixedState(parse_x0(args.x0)) if args.x0 is not None else config.box_sampler()
+    return ScenarioSampler(initial, parameters)
+
+
+def _tune_and_report(args, system, config, scenarios, progress, notes, out: Path) -> int:
     """Tune, write the files and the figure, print the summary."""
     from ._tune import save_tuning, tune
 
     result = tune(
         system,
         config=config,
+        scenarios=scenarios,
         callback=progress,
         resume=out,
         workers=args.workers,

@@ -14,11 +14,11 @@ from ._cli_scenario import (
     check_scenario_arguments,
     parse_x0,
 )
-from ._names import APPROXIMATORS, CONTROLLERS
+from ._names import APPROXIMATORS, CONTROLLERS, SEARCH_METHODS
 from .cli import HelpFormatter
 
 OBJECTIVE_NAMES = ("robustness", "settling_time", "reaching_time", "ise", "peak_u", "chattering")
-METHOD_NAMES = ("random", "sobol", "cmaes", "gradient", "hybrid")
+METHOD_NAMES = SEARCH_METHODS
 
 
 def register(subparsers) -> None:

@@ -10,6 +10,7 @@ import numpy as np
 from jax.core import Tracer
 from jaxtyping import Array, ArrayLike
 
+from ._constraints import Declarations, ParameterInfo, parameter
 from ._functions import AbstractSwitching, HardSign, signed_power
 from ._reaching import (
     SWITCHING_HINT,
@@ -43,6 +44,9 @@ class AbstractController(eqx.Module):
     Called with the tracking error ``e``, its rate ``e'`` (6), the reference acceleration
     ``xd''``, the approximation ``fhat`` of the unknown ``f`` and the known gain ``g``.
     Its reaching law ``r(s)`` enters the control as ``-r(s)/g``.
+
+    Its named, tunable parameters are the leaves declared with `parameter` in its fields and
+    in theirs (the surface's, the reaching law's; `declared_parameters`).
     """
 
     reaching_law: eqx.AbstractVar[AbstractReachingLaw]
@@ -121,6 +125,14 @@ class SlidingModeController(AbstractController):
             hint="e.g. PredefinedTimeReachingLaw()",
         )
         check_positive("h", self.saturation_bound)
+
+    def parameter_declarations(self) -> Declarations:
+        """``h``, the bound of the saturation (10), if the surface has a singular term to
+        saturate (`AbstractSurface.has_singular_term`; not for the linear surface)."""
+        if not self.surface.has_singular_term:
+            return {}
+        info = ParameterInfo(name="h", tuned_by_default=False)
+        return {"saturation_bound": (lambda c: c.saturation_bound, info)}
 
     def __call__(
         self,
@@ -284,6 +296,13 @@ def linear_smc(
     )
 
 
+_RATIO = (
+    "p and q of the terminal SMC must keep 1 < p/q < 2 together, which tuning each by its own "
+    "reparametrisation cannot guarantee; keep them fixed (set them with with_parameters or "
+    "--params)"
+)
+
+
 class TerminalSlidingModeController(AbstractController):
     """The classical non-singular terminal SMC of Feng, Yu and Man (2002), for tracking:
 
@@ -304,9 +323,9 @@ class TerminalSlidingModeController(AbstractController):
     manipulators", Automatica 38 (2002) 2159-2167.
     """
 
-    beta: Array = eqx.field(converter=real_array("beta"), default=10.0)
-    p: Array = eqx.field(converter=real_array("p"), default=5.0)
-    q: Array = eqx.field(converter=real_array("q"), default=3.0)
+    beta: Array = parameter(converter=real_array("beta"), default=10.0)
+    p: Array = parameter(converter=real_array("p"), default=5.0, fixed=_RATIO)
+    q: Array = parameter(converter=real_array("q"), default=3.0, fixed=_RATIO)
     reaching_law: AbstractReachingLaw = eqx.field(default_factory=ConstantRateReachingLaw)
 
     def __check_init__(self):

@@ -6,3 +6,7 @@ CONTROLLERS: tuple[str, ...] = ("ptntsmc", "fixed_time", "finite_time", "linear"
 APPROXIMATORS: tuple[str, ...] = ("enn", "rbf", "exact", "none")
 #: The initial-state samplers' command-line names (`ptsmc_jax._samplers.SAMPLERS`).
 SAMPLER_NAMES: tuple[str, ...] = ("box", "grid", "log-radius")
+#: The worst-case search methods (`ptsmc_jax._search.METHODS`).
+SEARCH_METHODS: tuple[str, ...] = ("random", "sobol", "cmaes", "gradient", "hybrid")
+#: The tuners of ``ptsmc tune --method`` (`ptsmc_jax.TuneConfig.method`).
+TUNE_METHODS: tuple[str, ...] = ("gradient", "cmaes", "nelder-mead")

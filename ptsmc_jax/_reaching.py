@@ -6,6 +6,7 @@ import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike
 
+from ._constraints import ABOVE_ONE, PREDEFINED_TIMES, UNIT_INTERVAL, parameter
 from ._functions import AbstractSwitching, HardSign, signed_power, switching_exponent
 from ._predefined_time import predefined_time_law
 from ._validation import (
@@ -46,11 +47,15 @@ class PredefinedTimeReachingLaw(AbstractReachingLaw):
     exceed the bound on approximation error plus disturbance (39)-(40).
     """
 
-    T2: Array = eqx.field(converter=real_array("T2"), default=0.5)
-    eta2: Array = eqx.field(converter=real_array("eta2"), default=0.2)
+    # The ranks interleave these with the surface's (`PredefinedTimeSurface`). ``alpha`` and
+    # ``beta`` are not parameters: the parameters alpha, beta are the surface's.
+    T2: Array = parameter(converter=real_array("T2"), default=0.5, fixed=PREDEFINED_TIMES, rank=-4)
+    eta2: Array = parameter(
+        converter=real_array("eta2"), default=0.2, constraint=UNIT_INTERVAL, rank=-3
+    )
     alpha: Array = eqx.field(converter=real_array("alpha"), default=1.0)
     beta: Array = eqx.field(converter=real_array("beta"), default=1.0)
-    K: Array = eqx.field(converter=real_array("K"), default=30.0)
+    K: Array = parameter(converter=real_array("K"), default=30.0, switching_gain=True, rank=-1)
     switching: AbstractSwitching = eqx.field(default_factory=HardSign)
 
     def __check_init__(self):
@@ -77,11 +82,15 @@ class FixedTimeReachingLaw(AbstractReachingLaw):
     ``l3``, ``l4`` switch between ``v1``/``v2`` inside ``|s| < 1`` and 1 outside, like (50).
     """
 
-    xi3: Array = eqx.field(converter=real_array("xi3"), default=10.0)
-    xi4: Array = eqx.field(converter=real_array("xi4"), default=10.0)
-    v1: Array = eqx.field(converter=real_array("v1"), default=0.6)
-    v2: Array = eqx.field(converter=real_array("v2"), default=1.4)
-    D2: Array = eqx.field(converter=real_array("D2"), default=30.0)
+    xi3: Array = parameter(converter=real_array("xi3"), default=10.0)
+    xi4: Array = parameter(converter=real_array("xi4"), default=10.0)
+    v1: Array = parameter(
+        converter=real_array("v1"), default=0.6, constraint=UNIT_INTERVAL, tuned_by_default=False
+    )
+    v2: Array = parameter(
+        converter=real_array("v2"), default=1.4, constraint=ABOVE_ONE, tuned_by_default=False
+    )
+    D2: Array = parameter(converter=real_array("D2"), default=30.0, switching_gain=True)
     switching: AbstractSwitching = eqx.field(default_factory=HardSign)
 
     def __check_init__(self):
@@ -111,8 +120,8 @@ class FixedTimeReachingLaw(AbstractReachingLaw):
 class ConstantRateReachingLaw(AbstractReachingLaw):
     """``r(s) = k s + K sign(s)``: the conventional exponential reaching law."""
 
-    rate: Array = eqx.field(converter=real_array("rate"), default=10.0)
-    K: Array = eqx.field(converter=real_array("K"), default=30.0)
+    rate: Array = parameter(converter=real_array("rate"), default=10.0)
+    K: Array = parameter(converter=real_array("K"), default=30.0, switching_gain=True)
     switching: AbstractSwitching = eqx.field(default_factory=HardSign)
 
     def __check_init__(self):

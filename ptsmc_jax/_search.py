@@ -22,6 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from ._names import SEARCH_METHODS
 from ._validation import check_integer, check_positive
 
 #: Badness used in place of ``inf`` (a divergence, a never-settled state) where arithmetic
@@ -135,13 +136,16 @@ def _cma_es(population_size: int, dims: int):
 @dataclasses.dataclass
 class CMAES(AbstractSearch):
     """CMA-ES (``evosax.algorithms.CMA_ES``): one population is one batch. Candidates are
-    projected onto the unit cube before they are evaluated and told. ``mean`` (default the
-    cube's centre) and ``sigma`` (in unit-cube lengths) set the initial search distribution."""
+    projected onto the unit cube before they are evaluated and told (``unit_cube=False``:
+    they are not, for a search over the real line, as gain tuning's unconstrained
+    parameters). ``mean`` (default the cube's centre) and ``sigma`` (in unit-cube lengths)
+    set the initial search distribution."""
 
     population_size: int = 64
     sigma: float = 0.3
     mean: tuple[float, ...] | None = None
     name: str = "cmaes"
+    unit_cube: bool = True
 
     def __post_init__(self):
         check_integer("population_size", self.population_size, lower=2)
@@ -169,7 +173,9 @@ class CMAES(AbstractSearch):
         key = jax.random.fold_in(jax.random.key(state["seed"]), 2 * generation)
         with jax.numpy_dtype_promotion("standard"):
             population, es_state = strategy.ask(key, state["es"], params)
-        candidates = np.clip(np.asarray(population, dtype=np.float64), 0.0, 1.0)
+        candidates = np.asarray(population, dtype=np.float64)
+        if self.unit_cube:
+            candidates = np.clip(candidates, 0.0, 1.0)
         return candidates, {**state, "es": es_state}
 
     def tell(self, state, generation, candidates, badness, gradients):
@@ -330,7 +336,7 @@ class Hybrid(AbstractSearch):
         }
 
 
-METHODS = ("random", "sobol", "cmaes", "gradient", "hybrid")
+METHODS = SEARCH_METHODS
 
 
 def make_method(name: str, *, budget: int, batch_size: int) -> AbstractSearch:
@@ -396,6 +402,7 @@ def run_search(
     time_limit: float | None = None,
     sense: int = 1,
     description: str = "search",
+    on_batch: Any = None,
 ) -> SearchRun:
     """The one loop of every search method (optimistix's ``iterative_solve`` for searches):
     ``ask`` a batch, evaluate it, store it, ``tell`` it, until ``budget`` evaluations are
@@ -407,7 +414,8 @@ def run_search(
     that needs gradients costs two evaluations per candidate. With a `ChunkStore` every batch
     is written as it comes, and a restarted search replays the stored batches through
     ``ask``/``tell`` (checking the candidates are the stored ones) instead of evaluating
-    them again, so it ends where an uninterrupted search would.
+    them again, so it ends where an uninterrupted search would. ``on_batch(generation,
+    candidates, outputs)`` is called after each batch (evaluated or replayed).
     """
     import time
 
@@ -458,6 +466,8 @@ def run_search(
             history["wall_time_s"].append(time.perf_counter() - start)
             history["best_value"].append(sense * best)
             progress.update(cost * len(candidates))
+            if on_batch is not None:
+                on_batch(generation, candidates, outputs)
             if truncated:
                 break
             state = method.tell(state, generation, candidates, badness, gradients)

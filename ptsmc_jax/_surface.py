@@ -1,12 +1,13 @@
 """Sliding surfaces ``s(e, e')`` and the terms of their derivative, (7)-(8) and (50)."""
 
 import abc
-from typing import NamedTuple
+from typing import ClassVar, NamedTuple
 
 import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike
 
+from ._constraints import ABOVE_ONE, PREDEFINED_TIMES, UNIT_INTERVAL, parameter
 from ._functions import abs_power, saturated_singular_product, signed_power, switching_exponent
 from ._predefined_time import predefined_time_law, predefined_time_law_slope
 from ._validation import check_exponent, check_interval, check_positive, real_array
@@ -23,7 +24,14 @@ class SurfaceRate(NamedTuple):
 
 
 class AbstractSurface(eqx.Module):
-    """A sliding variable ``s = e' + sigma(e)`` whose derivative is ``e'' + sigma'(e) e'``."""
+    """A sliding variable ``s = e' + sigma(e)`` whose derivative is ``e'' + sigma'(e) e'``.
+
+    Gains declared with `parameter` are named, tunable parameters (`declared_parameters`).
+    """
+
+    #: Whether `rate_terms` has a singular part for the controller to saturate (10): only
+    #: then is the saturation bound ``h`` of `SlidingModeController` a parameter.
+    has_singular_term: ClassVar[bool] = True
 
     @abc.abstractmethod
     def __call__(self, e: ArrayLike, edot: ArrayLike) -> Array:
@@ -45,10 +53,17 @@ class PredefinedTimeSurface(AbstractSurface):
     step (32) show that only the singular term needs it, so only it is saturated.
     """
 
-    T1: Array = eqx.field(converter=real_array("T1"), default=0.5)
-    eta1: Array = eqx.field(converter=real_array("eta1"), default=0.2)
-    alpha: Array = eqx.field(converter=real_array("alpha"), default=1.0)
-    beta: Array = eqx.field(converter=real_array("beta"), default=1.0)
+    # Negative ranks list the PT-NTSMC's parameters as T1, T2, eta1, eta2, alpha, beta, K.
+    T1: Array = parameter(converter=real_array("T1"), default=0.5, fixed=PREDEFINED_TIMES, rank=-4)
+    eta1: Array = parameter(
+        converter=real_array("eta1"), default=0.2, constraint=UNIT_INTERVAL, rank=-3
+    )
+    alpha: Array = parameter(
+        converter=real_array("alpha"), default=1.0, tuned_by_default=False, rank=-2
+    )
+    beta: Array = parameter(
+        converter=real_array("beta"), default=1.0, tuned_by_default=False, rank=-2
+    )
 
     def __check_init__(self):
         check_positive("T1", self.T1)
@@ -82,10 +97,14 @@ class FixedTimeSurface(AbstractSurface):
     singular at ``e = 0`` since ``l1 - 1 = z1 - 1 < 0`` there.
     """
 
-    xi1: Array = eqx.field(converter=real_array("xi1"), default=4.0)
-    xi2: Array = eqx.field(converter=real_array("xi2"), default=4.0)
-    z1: Array = eqx.field(converter=real_array("z1"), default=0.6)
-    z2: Array = eqx.field(converter=real_array("z2"), default=1.4)
+    xi1: Array = parameter(converter=real_array("xi1"), default=4.0)
+    xi2: Array = parameter(converter=real_array("xi2"), default=4.0)
+    z1: Array = parameter(
+        converter=real_array("z1"), default=0.6, constraint=UNIT_INTERVAL, tuned_by_default=False
+    )
+    z2: Array = parameter(
+        converter=real_array("z2"), default=1.4, constraint=ABOVE_ONE, tuned_by_default=False
+    )
 
     def __check_init__(self):
         check_positive("xi1", self.xi1)
@@ -116,7 +135,9 @@ class FixedTimeSurface(AbstractSurface):
 class LinearSurface(AbstractSurface):
     """The conventional linear surface ``s = e' + c e``: asymptotic convergence on ``s = 0``."""
 
-    slope: Array = eqx.field(converter=real_array("slope"), default=5.0)
+    has_singular_term: ClassVar[bool] = False
+
+    slope: Array = parameter(converter=real_array("slope"), default=5.0)
 
     def __check_init__(self):
         check_positive("slope", self.slope)

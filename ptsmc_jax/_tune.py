@@ -22,11 +22,12 @@ through every Euler step. Three things make that gradient meaningful (docs/tunin
 import csv
 import dataclasses
 import functools
+import json
 import math
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Mapping
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import Any, NamedTuple, cast
 
 import equinox as eqx
 import jax
@@ -36,6 +37,13 @@ import optax
 from jaxtyping import Array, ArrayLike, Float
 
 from ._closed_loop import ClosedLoop, Observation
+from ._constraints import (
+    ABOVE_ONE as ABOVE_ONE,
+    POSITIVE as POSITIVE,
+    UNIT_INTERVAL as UNIT_INTERVAL,
+    Constraint as Constraint,
+    above as above,
+)
 from ._execute import (
     AbstractBackend,
     AbstractEvaluation,
@@ -44,6 +52,7 @@ from ._execute import (
     Devices,
     Workers,
     check_workers,
+    dumps,
     execute,
     fingerprint as run_fingerprint,
     read_arrays,
@@ -53,15 +62,32 @@ from ._execute import (
 from ._friction import SmoothStribeckFriction, StribeckFriction
 from ._functions import AbstractSwitching, SmoothSign
 from ._integrate import Metrics, integrate, step_count
+from ._names import TUNE_METHODS as _TUNE_METHODS
 from ._paper import paper_example
 from ._params import (
     controller_name,
     get_parameters,
-    parameter_names,
+    parameter_constraint as parameter_constraint,
+    resolve_lower_bounds,
+    resolve_parameters,
     save_parameters,
-    switching_gain_name,
+    to_constrained,
+    to_unconstrained,
     with_parameters,
 )
+from ._risk import cvar_weights, parse_risk, risk_value
+from ._samplers import AbstractSampler, BoxSampler
+from ._scenario import (
+    ParameterSampler,
+    ScenarioSampler,
+    as_scenario_sampler,
+    check_leaf_name,
+    seed_paths,
+    set_leaves,
+    with_nominal_model,
+    with_scenario_seed,
+)
+from ._tune_methods import adversarial_scenarios, cmaes, nelder_mead
 from ._validation import (
     check_callable,
     check_float_dtype,
@@ -73,230 +99,6 @@ from ._validation import (
     check_real,
     warn_if_implicit_float32,
 )
-
-# ---------------------------------------------------------------------------------------------
-# Which parameters are tuned, and how each is kept inside its allowed set.
-
-#: Parameters the user predefines and `tune` never changes (the predefined times of (7), (25)).
-PREDEFINED_PARAMETERS: tuple[str, ...] = ("T1", "T2")
-
-_ENN_RATES = ("lambda1", "lambda2", "lambda3", "lambda4")
-
-#: What `tune` tunes when ``parameters`` is not given (names absent from a system are dropped).
-DEFAULT_TUNED_PARAMETERS: dict[str, tuple[str, ...]] = {
-    "ptntsmc": ("K", "eta1", "eta2", *_ENN_RATES),
-    "fixed_time": ("xi1", "xi2", "xi3", "xi4", "D2", *_ENN_RATES),
-    "linear": ("slope", "rate", "K", *_ENN_RATES),
-    "finite_time": ("beta", "rate", "K", *_ENN_RATES),
-}
-
-#: Parameters whose allowed set couples them with another, which a reparametrisation of each
-#: alone cannot keep: the terminal SMC's ``1 < p/q < 2`` (`TerminalSlidingModeController`).
-COUPLED_PARAMETERS: dict[str, str] = {
-    "p": "p and q of the terminal SMC must keep 1 < p/q < 2 together",
-    "q": "p and q of the terminal SMC must keep 1 < p/q < 2 together",
-}
-
-#: Log-gains are squashed smoothly into [-30, 30]: every float of ``u`` maps to a gain in
-#: (1e-13, 1e13), so no step, however large, produces 0 or inf.
-LOG_GAIN_BOUND = 30.0
-#: Exponents in (0, 1) stay this far inside the interval, so that they stay strictly inside in
-#: float32 too (``sigmoid`` rounds to exactly 1 for ``u > 17``).
-INTERVAL_MARGIN = 1e-6
-
-
-class Constraint(NamedTuple):
-    """A smooth bijection from the real line onto a parameter's allowed open set.
-
-    ``to_constrained(u)`` is what the loop sees; ``to_unconstrained(value)`` is its inverse,
-    used once for the initial gains. ``allowed`` describes the set for error messages.
-    """
-
-    to_constrained: Callable[[Array], Array]
-    to_unconstrained: Callable[[Array], Array]
-    allowed: str
-
-
-def _positive_forward(u):
-    return jnp.exp(LOG_GAIN_BOUND * jnp.tanh(u / LOG_GAIN_BOUND))
-
-
-def _positive_inverse(value):
-    return LOG_GAIN_BOUND * jnp.arctanh(jnp.log(value) / LOG_GAIN_BOUND)
-
-
-def _unit_forward(u):
-    return INTERVAL_MARGIN + (1 - 2 * INTERVAL_MARGIN) * jax.nn.sigmoid(u)
-
-
-def _unit_inverse(value):
-    p = (value - INTERVAL_MARGIN) / (1 - 2 * INTERVAL_MARGIN)
-    return jnp.log(p) - jnp.log1p(-p)
-
-
-POSITIVE = Constraint(_positive_forward, _positive_inverse, "(1e-13, 1e13), log-parametrised")
-UNIT_INTERVAL = Constraint(_unit_forward, _unit_inverse, "(0, 1), logit-parametrised")
-ABOVE_ONE = Constraint(
-    lambda u: 1 + INTERVAL_MARGIN + _positive_forward(u),
-    lambda value: _positive_inverse(value - 1 - INTERVAL_MARGIN),
-    "(1, 1e13), log(value - 1)-parametrised",
-)
-
-#: Constraint of each parameter name; every name not listed is a positive gain.
-PARAMETER_CONSTRAINTS: dict[str, Constraint] = {
-    "eta1": UNIT_INTERVAL,
-    "eta2": UNIT_INTERVAL,
-    "z1": UNIT_INTERVAL,
-    "v1": UNIT_INTERVAL,
-    "z2": ABOVE_ONE,
-    "v2": ABOVE_ONE,
-}
-
-
-def above(bound: float) -> Constraint:
-    """Gains above ``bound``: ``b + exp(30 tanh(u/30))`` with ``b = bound (1 + 1e-6)``, for a
-    gain that a stability condition keeps above ``bound`` (`TuneConfig.lower_bounds`).
-
-    The relative margin keeps the value strictly above ``bound`` in float32 too, where
-    ``bound + exp(-30)`` rounds to ``bound``.
-    """
-    floor = bound * (1 + INTERVAL_MARGIN)
-    return Constraint(
-        lambda u: floor + _positive_forward(u),
-        lambda value: _positive_inverse(value - floor),
-        f"({bound:.6g}, {bound:.6g} + 1e13), log(value - {bound:.6g})-parametrised",
-    )
-
-
-def parameter_constraint(name: str, lower_bound: float | None = None) -> Constraint:
-    """The `Constraint` that keeps parameter ``name`` valid (positive unless listed), above
-    ``lower_bound`` if one is given (positive gains only)."""
-    if lower_bound is None:
-        return PARAMETER_CONSTRAINTS.get(name, POSITIVE)
-    if name in PARAMETER_CONSTRAINTS:
-        raise ValueError(
-            f"lower bound for {name!r} is not allowed: {name} lies in "
-            f"{PARAMETER_CONSTRAINTS[name].allowed}; only positive gains take a lower bound"
-        )
-    return above(lower_bound)
-
-
-def to_constrained(
-    names: Sequence[str],
-    u: Float[Array, " n"],
-    lower_bounds: Mapping[str, float] | None = None,
-) -> dict[str, Array]:
-    """Map the unconstrained vector ``u`` to named gains, entry ``i`` to ``names[i]``."""
-    bounds = {} if lower_bounds is None else lower_bounds
-    return {
-        name: parameter_constraint(name, bounds.get(name)).to_constrained(u[i])
-        for i, name in enumerate(names)
-    }
-
-
-def to_unconstrained(
-    names: Sequence[str],
-    values: Mapping[str, ArrayLike],
-    lower_bounds: Mapping[str, float] | None = None,
-) -> Array:
-    """Inverse of `to_constrained`; raises ``ValueError`` for a value outside its set."""
-    bounds = {} if lower_bounds is None else lower_bounds
-    entries = []
-    for name in names:
-        constraint = parameter_constraint(name, bounds.get(name))
-        value = np.asarray(values[name], dtype=float)
-        shown = repr(float(value)) if value.shape == () else np.array2string(value)
-        if value.shape != ():
-            raise ValueError(f"{name} = {shown} cannot be tuned: it must be one number")
-        bound = bounds.get(name)
-        if bound is not None and not value > bound * (1 + INTERVAL_MARGIN):
-            raise ValueError(
-                f"{name} = {shown} cannot be tuned: it starts at or below its lower bound "
-                f"{bound:.6g} (TuneConfig.lower_bounds; by default the switching gain's bound "
-                "is the plant's disturbance bound). Start above the bound, or pass "
-                "lower_bounds={} (ptsmc tune --lower-bounds none) to tune without it"
-            )
-        u = np.asarray(constraint.to_unconstrained(jnp.asarray(value, dtype=float)))
-        if not np.isfinite(u):
-            raise ValueError(
-                f"{name} = {shown} cannot be tuned: under its reparametrisation it must lie "
-                f"in {constraint.allowed}. To keep {name} at this value, leave it out of the "
-                "tuned parameters (TuneConfig.parameters, ptsmc tune --parameters)"
-            )
-        entries.append(u)
-    return jnp.asarray(np.stack(entries) if entries else np.zeros((0,)), dtype=float)
-
-
-def resolve_lower_bounds(
-    system: ClosedLoop, names: Sequence[str], lower_bounds: Mapping[str, float] | None
-) -> dict[str, float]:
-    """The lower bounds `tune` keeps for the tuned ``names``.
-
-    ``None`` (the default of `TuneConfig`): the switching gain (``K`` of (25), ``D2`` of
-    (51)) stays above the plant's disturbance bound ``ell`` of Assumption 1
-    (``disturbance_bound``, 22.2 for the arm with friction), the least that (39)-(40) ask
-    of it, if it is tuned and ``ell`` is positive and finite. A mapping names the bounds
-    (``{}``: none); each name must be tuned, each bound finite and >= 0.
-    """
-    if lower_bounds is None:
-        name = switching_gain_name(system)
-        ell = float(system.nominal_plant.disturbance_bound())
-        if name in names and 0 < ell < math.inf:
-            return {name: ell}
-        return {}
-    bounds = {}
-    for name, bound in lower_bounds.items():
-        if name not in names:
-            raise ValueError(
-                f"lower bound given for {name!r}, which is not tuned; tuned: {list(names)}"
-            )
-        check_nonnegative(f"lower bound of {name}", bound)
-        if not math.isfinite(float(bound)):
-            raise ValueError(f"lower bound of {name} = {bound!r} is not allowed: it must be finite")
-        parameter_constraint(name, float(bound))
-        bounds[name] = float(bound)
-    return bounds
-
-
-def resolve_parameters(system: ClosedLoop, parameters: Sequence[str] | None) -> tuple[str, ...]:
-    """The names `tune` tunes for ``system``; raise ``ValueError`` for unknown or fixed names."""
-    available = parameter_names(system)
-    if parameters is None:
-        name = controller_name(system)
-        default = DEFAULT_TUNED_PARAMETERS.get(name)
-        if default is None:
-            default = tuple(n for n in available if n not in PREDEFINED_PARAMETERS)
-        return tuple(n for n in default if n in available)
-    names = tuple(parameters)
-    predefined = sorted(set(names) & set(PREDEFINED_PARAMETERS))
-    if predefined:
-        raise ValueError(
-            f"parameter(s) {predefined} cannot be tuned: T1 and T2 are the predefined times "
-            "the user chooses (the bound T1 + T2 of (24))"
-        )
-    unknown = sorted(set(names) - set(available))
-    coupled = sorted(set(names) & set(COUPLED_PARAMETERS) - set(unknown))
-    if coupled:
-        reasons = sorted({COUPLED_PARAMETERS[n] for n in coupled})
-        raise ValueError(
-            f"parameter(s) {coupled} cannot be tuned: {'; '.join(reasons)}, which tuning each "
-            "by its own reparametrisation cannot guarantee; keep them fixed (set them with "
-            "with_parameters or --params)"
-        )
-    if unknown:
-        tunable = [
-            n for n in available if n not in PREDEFINED_PARAMETERS and n not in COUPLED_PARAMETERS
-        ]
-        raise ValueError(
-            f"unknown parameter name(s) {unknown} for controller {controller_name(system)!r}; "
-            f"tunable: {tunable}"
-        )
-    if len(set(names)) != len(names):
-        raise ValueError(f"parameters = {list(names)} names a parameter twice")
-    if not names:
-        raise ValueError("parameters is empty: name at least one parameter to tune")
-    return names
-
 
 # ---------------------------------------------------------------------------------------------
 # The loss.
@@ -535,18 +337,34 @@ def _trajectory(
     return terms, rollout.metrics, rollout.metrics.diverged
 
 
+def _scenario(system: ClosedLoop, item: Any, seeded: bool) -> tuple[ClosedLoop, Array]:
+    """``(system, x0)`` of one training or held-out item: a bare initial state (the nominal
+    loop), or a scenario ``{"initial_states", "parameters", "seeds"}`` whose leaves (true
+    plant, disturbance, ...) are set on ``system`` and, if ``seeded``, whose seed is combined
+    into every ``seed`` leaf (`with_scenario_seed`). Traceable: it runs per item under vmap."""
+    if not isinstance(item, Mapping):
+        return system, item
+    system = set_leaves(system, item["parameters"])
+    if seeded:
+        system = with_scenario_seed(system, item["seeds"])
+    return system, item["initial_states"]
+
+
 def _evaluate(
     system: ClosedLoop,
-    initial_states: Array,
+    initial_states: Any,
     t1: float,
     dt: float,
     loss: TuningLoss,
     block: int | None,
     with_metrics: bool = True,
+    seeded: bool = False,
 ) -> TrajectoryEvaluation:
-    terms, metrics, diverged = jax.vmap(
-        lambda x0: _trajectory(system, x0, t1, dt, loss, block, with_metrics)
-    )(initial_states)
+    def one(item):
+        scenario, x0 = _scenario(system, item, seeded)
+        return _trajectory(scenario, x0, t1, dt, loss, block, with_metrics)
+
+    terms, metrics, diverged = jax.vmap(one)(initial_states)
     per_state = loss.combine(terms)
     return TrajectoryEvaluation(loss=per_state, terms=terms, metrics=metrics, diverged=diverged)
 
@@ -561,18 +379,49 @@ def evaluate_gains(
     t1: float = 2.0,
     dt: float = 1e-4,
     loss: TuningLoss | None = None,
+    parameters: Mapping[str, ArrayLike] | None = None,
+    seeds: ArrayLike | None = None,
 ) -> TrajectoryEvaluation:
     """Roll ``system`` out from each initial state and return the loss ``J_b`` of `TuningLoss`
     and the metrics (Theory page) per trajectory (no gradient; compiled once per shape).
 
     Pass the true system for the discontinuous evaluation, or `smooth_surrogate` of it.
+    ``parameters`` (``{dotted leaf name: (batch,) values}``, as a `ScenarioSampler` draws them)
+    and ``seeds`` (``(batch,)`` integers combined into every ``seed`` leaf) make each initial
+    state a scenario: its own true plant, disturbance, ... (the controller's model stays
+    what ``system.model`` is; `with_nominal_model` fixes it to the nominal plant).
     """
     loss = TuningLoss() if loss is None else loss
     check_instance("loss", loss, TuningLoss)
     check_instance("system", system, ClosedLoop)
     states = _check_states(initial_states)
     step_count(0.0, t1, dt)
-    return _evaluate_jit(system, states, float(t1), float(dt), loss, None)
+    if parameters is None and seeds is None:
+        return _evaluate_jit(system, states, float(t1), float(dt), loss, None)
+    batch = _scenario_batch(system, states, parameters, seeds)
+    seeded = seeds is not None
+    return _evaluate_jit(system, batch, float(t1), float(dt), loss, None, True, seeded)
+
+
+def _scenario_batch(system, states, parameters, seeds) -> dict[str, Any]:
+    """The scenario items of `evaluate_gains` and `tune`, checked against ``system``."""
+    count = int(states.shape[0])
+    values = {}
+    for name, column in dict(parameters or {}).items():
+        check_leaf_name(system, name)
+        column = np.asarray(column, dtype=float)
+        if column.shape != (count,):
+            raise ValueError(
+                f"parameters[{name!r}] has shape {column.shape}; expected ({count},), one value "
+                "per initial state"
+            )
+        values[name] = jnp.asarray(column, dtype=float)
+    seeds = np.zeros(count, np.int32) if seeds is None else np.asarray(seeds)
+    if seeds.shape != (count,) or not np.issubdtype(seeds.dtype, np.integer):
+        raise ValueError(
+            f"seeds has shape {seeds.shape} and dtype {seeds.dtype}; expected ({count},) integers"
+        )
+    return {"initial_states": states, "parameters": values, "seeds": jnp.asarray(seeds, jnp.int32)}
 
 
 def _check_states(initial_states: ArrayLike) -> Array:
@@ -594,8 +443,9 @@ class _RolloutSpec(NamedTuple):
     gradient: str
     block: int
     spike_factor: float | None = 100.0
-    smooth: bool = True  # False differentiates the discontinuous loop (for comparison only)
+    smooth: bool = True  # False: the discontinuous loop (gradient-free tuners; comparisons)
     lower_bounds: tuple[tuple[str, float], ...] = ()
+    seeded: bool = False  # scenarios combine their own seed into every seed leaf
 
 
 def _state_loss(
@@ -603,12 +453,15 @@ def _state_loss(
     epsilon: Array,
     friction_smoothing: Array,
     system: ClosedLoop,
-    x0: Array,
+    x0: Any,
     spec: _RolloutSpec,
     block: int | None,
 ) -> Array:
-    """``J_b`` of one initial state for the unconstrained parameters ``u`` (NaN if diverged)."""
-    tuned = with_parameters(system, to_constrained(spec.names, u, dict(spec.lower_bounds)))
+    """``J_b`` of one initial state or scenario (`_scenario`) for the unconstrained
+    parameters ``u`` (NaN if diverged)."""
+    system, x0 = _scenario(system, x0, spec.seeded)
+    values = to_constrained(system, spec.names, u, dict(spec.lower_bounds))
+    tuned = with_parameters(system, values)
     surrogate = smooth_surrogate(tuned, epsilon, friction_smoothing) if spec.smooth else tuned
     terms, _, diverged = _trajectory(surrogate, x0, spec.t1, spec.dt, spec.loss, block, False)
     # A diverged rollout stops accumulating its loss terms, which would *lower* its loss: make
@@ -635,6 +488,15 @@ def _state_loss_values(u, epsilon, friction_smoothing, system, initial_states, s
     return (_state_losses(u, epsilon, friction_smoothing, system, initial_states, spec, None),)
 
 
+def _population_losses(population, epsilon, friction_smoothing, system, initial_states, spec):
+    """``J_b`` of every state for every candidate row of ``population``, as ``(batch,
+    candidates)``: what a gradient-free tuner asks for (one compiled program per shape)."""
+    losses = jax.vmap(
+        lambda u: _state_losses(u, epsilon, friction_smoothing, system, initial_states, spec, None)
+    )(population)
+    return (losses.T,)
+
+
 @eqx.filter_jit
 def _state_values_and_gradients(u, epsilon, friction_smoothing, system, initial_states, spec):
     """``(J_b, dJ_b/du)`` of every initial state (``(batch,)`` and ``(batch, parameters)``).
@@ -656,50 +518,75 @@ def _state_values_and_gradients(u, epsilon, friction_smoothing, system, initial_
     return values[0], tangents.T
 
 
-@functools.partial(jax.jit, static_argnums=2)
-def _combine_state_gradients(values, gradients, spike_factor: float | None):
+@functools.partial(jax.jit, static_argnums=(2, 3))
+def _combine_state_gradients(values, gradients, spike_factor: float | None, alpha: float = 1.0):
     """``(batch loss, gradient, states dropped)`` from the per-state results.
 
-    A state whose gradient norm exceeds ``spike_factor`` times the batch median slid
-    through a discontinuity the surrogate does not smooth (docs/tuning.md, "Gradients"); it is
-    left out of this step's mean gradient, not of the reported loss.
+    The batch loss is the mean of the ``J_b`` (``alpha = 1``) or their ``CVaR_alpha``
+    (`cvar_weights`), and the gradient the same weighted sum of the per-state gradients. A
+    state whose gradient norm exceeds ``spike_factor`` times the batch median slid through a
+    discontinuity the surrogate does not smooth (docs/tuning.md, "Gradients"); it is left out
+    of this step's gradient (the other weights renormalised), not of the reported loss.
     """
-    value = jnp.mean(values)
     finite = jnp.isfinite(values) & jnp.all(jnp.isfinite(gradients), axis=1)
     norms = jnp.where(finite, jnp.linalg.norm(gradients, axis=1), jnp.nan)
     keep = finite
     if spike_factor is not None:
         keep = keep & (norms <= spike_factor * jnp.nanmedian(norms))
     kept = jnp.sum(keep)
-    denominator = jnp.maximum(kept, 1).astype(gradients.dtype)
-    gradient = jnp.sum(jnp.where(keep[:, None], gradients, 0.0), axis=0) / denominator
+    if alpha == 1.0:
+        value = jnp.mean(values)
+        denominator = jnp.maximum(kept, 1).astype(gradients.dtype)
+        gradient = jnp.sum(jnp.where(keep[:, None], gradients, 0.0), axis=0) / denominator
+    else:
+        weights = cvar_weights(jnp.where(jnp.isnan(values), jnp.inf, values), alpha)
+        value = jnp.where(
+            jnp.any(jnp.isnan(values)),
+            jnp.nan,
+            jnp.sum(jnp.where(weights > 0, weights * values, 0.0)),
+        )
+        kept_weights = jnp.where(keep, weights, 0.0)
+        total = jnp.sum(kept_weights)
+        gradient = jnp.sum(
+            jnp.where(keep[:, None], kept_weights[:, None] * gradients, 0.0), axis=0
+        ) / jnp.where(total > 0, total, 1.0)
+        kept = jnp.sum(keep & (weights > 0)) + jnp.sum(weights == 0)
     # NaN gradients with a NaN loss, so that optax.apply_if_finite skips the update.
     gradient = jnp.where(jnp.isfinite(value) & (kept > 0), gradient, jnp.nan)
     return value, gradient, values.shape[0] - kept
 
 
-_PER_STATE = {"loss": _state_loss_values, "gradient": _state_values_and_gradients}
+_PER_STATE = {
+    "loss": _state_loss_values,
+    "gradient": _state_values_and_gradients,
+    "population": eqx.filter_jit(_population_losses),
+}
 
 
 class TuningEvaluation(AbstractEvaluation):
-    """The per-state results of one chunk of training states, for the executor: ``(J_b,)``
-    (``kind="loss"``) or ``(J_b, dJ_b/du)`` (``kind="gradient"``), with ``shared = (u,
-    epsilon, friction_smoothing)`` of the step."""
+    """The per-state results of one chunk of training states or scenarios, for the executor:
+    ``(J_b,)`` (``kind="loss"``), ``(J_b, dJ_b/du)`` (``kind="gradient"``), with ``shared = (u,
+    epsilon, friction_smoothing)`` of the step, or ``(J_b per candidate,)`` (``kind =
+    "population"``, ``shared = (candidates, epsilon, friction_smoothing)``)."""
 
     system: ClosedLoop
     spec: _RolloutSpec = eqx.field(static=True)
     kind: str = eqx.field(static=True)
 
     def __call__(self, shared, batch) -> dict[str, Array]:
-        """``batch = {"initial_states": (chunk, 2)}``."""
+        """``batch = {"initial_states": (chunk, 2)}``, with ``"parameters"`` and ``"seeds"``
+        for scenarios."""
         u, epsilon, friction_smoothing = shared
-        states = batch["initial_states"]
+        items = batch if "parameters" in batch else batch["initial_states"]
+        system, spec = self.system, self.spec
         if self.kind == "loss":
-            system, spec = self.system, self.spec
-            losses = _state_losses(u, epsilon, friction_smoothing, system, states, spec, None)
+            losses = _state_losses(u, epsilon, friction_smoothing, system, items, spec, None)
+            return {"loss": losses}
+        if self.kind == "population":
+            (losses,) = _population_losses(u, epsilon, friction_smoothing, system, items, spec)
             return {"loss": losses}
         values, gradients = _state_values_and_gradients(
-            u, epsilon, friction_smoothing, self.system, states, self.spec
+            u, epsilon, friction_smoothing, system, items, spec
         )
         return {"loss": values, "gradient": gradients}
 
@@ -720,7 +607,8 @@ def _per_state(
     (no ``backend`` and no ``chunk_size``: what benchmarks compile whole), else through the
     executor, ``chunk_size`` states at a time (default: an equal share per device or worker)
     on ``backend`` (default: this process's first device). ``runners`` keeps the compiled
-    evaluations across the steps of a run.
+    evaluations across the steps of a run. ``initial_states`` is a ``(batch, 2)`` array or a
+    batch of scenarios (`_scenario`).
 
     Each state's result depends on that state and on the shape of its chunk alone, so for a
     given ``chunk_size`` the results are the same for any backend and worker count.
@@ -728,16 +616,19 @@ def _per_state(
     if backend is None and chunk_size is None:
         return _PER_STATE[kind](u, epsilon, friction_smoothing, system, initial_states, spec)
     backend = Devices(jax.devices()[:1]) if backend is None else backend
-    count = int(initial_states.shape[0])
+    if isinstance(initial_states, Mapping):
+        batch = jax.tree.map(np.asarray, dict(initial_states))
+    else:
+        batch = {"initial_states": np.asarray(initial_states)}
+    count = int(batch["initial_states"].shape[0])
     chunk = -(-count // backend.parallelism) if chunk_size is None else int(chunk_size)
-    states = np.asarray(initial_states)
     evaluation = TuningEvaluation(system=system, spec=spec, kind=kind)
     shared = (jnp.asarray(u), jnp.asarray(epsilon), jnp.asarray(friction_smoothing))
-    key = (kind, id(system), spec, min(chunk, count))
+    key = (kind, id(system), spec, min(chunk, count), tuple(np.shape(u)))
     runner = None if runners is None else runners.get(key)
     execution = execute(
         evaluation,
-        lambda start, stop: ({"initial_states": states[start:stop]}, {}),
+        lambda start, stop: (jax.tree.map(lambda leaf: leaf[start:stop], batch), {}),
         count=count,
         chunk_size=chunk,
         backend=backend,
@@ -746,7 +637,7 @@ def _per_state(
     )
     if runners is not None and runner is None:
         runners[key] = execution.runner
-    names = ("loss",) if kind == "loss" else ("loss", "gradient")
+    names = ("loss", "gradient") if kind == "gradient" else ("loss",)
     return tuple(jnp.asarray(execution.arrays[name]) for name in names)
 
 
@@ -760,10 +651,11 @@ def _loss_and_gradient(
     backend: AbstractBackend | None = None,
     chunk_size: int | None = None,
     runners: dict | None = None,
+    alpha: float = 1.0,
 ):
     """``(batch loss, gradient, states dropped)`` of the training batch: the per-state results
-    of `_state_values_and_gradients` (`_per_state`), then `_combine_state_gradients`.
-    Benchmarks compile it whole with ``eqx.filter_jit``."""
+    of `_state_values_and_gradients` (`_per_state`), then `_combine_state_gradients` with the
+    CVaR level ``alpha`` (1: the mean). Benchmarks compile it whole with ``eqx.filter_jit``."""
     values, gradients = _per_state(
         "gradient",
         u,
@@ -776,7 +668,7 @@ def _loss_and_gradient(
         chunk_size,
         runners,
     )
-    return _combine_state_gradients(values, gradients, spec.spike_factor)
+    return _combine_state_gradients(values, gradients, spec.spike_factor, alpha)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -792,6 +684,54 @@ GRADIENTS = ("reverse", "forward")
 #: The box of initial plant states ``(x1, x2)`` sampled by default: ``[-1, 1] x [-1, 1]``,
 #: inside the box the default ENN covers (`ENN_BOX`) and around the reference's range.
 DEFAULT_BOX = ((-1.0, -1.0), (1.0, 1.0))
+
+
+#: The tuners of `TuneConfig.method`: gradient descent through the smooth surrogate, and two
+#: gradient-free searches on the discontinuous loop (evosax's CMA-ES, scipy's Nelder-Mead).
+TUNE_METHODS = _TUNE_METHODS
+
+
+@dataclasses.dataclass(frozen=True)
+class AdversarialConfig:
+    """Adversarial tuning (`TuneConfig.adversarial`): before gradient step ``0``, ``every``,
+    ``2 every``, ... a worst-case search (`worst_case`, ``method`` with ``budget`` rollouts of
+    the discontinuous loop, ``batch_size`` candidates per batch, maximising ``objective``)
+    over the scenario space of the run looks for the scenarios that break the current gains,
+    and the ``add`` worst distinct ones found are added to the training batch for the rest of
+    the run. Search ``k`` has seed ``TuneConfig.seed + k``; its horizon and step are the
+    evaluation's (``evaluation_t1``, ``evaluation_dt``), its band the loss's ``tolerance``.
+    """
+
+    every: int = 10
+    method: str = "cmaes"
+    budget: int = 128
+    batch_size: int = 16
+    add: int = 2
+    objective: str = "settling_time"
+
+    def __post_init__(self):
+        from ._search import METHODS
+        from ._worst_case import OBJECTIVES
+
+        check_integer("adversarial every", self.every, lower=1)
+        check_integer("adversarial budget", self.budget, lower=1)
+        check_integer("adversarial batch_size", self.batch_size, lower=1)
+        check_integer("adversarial add", self.add, lower=1)
+        if self.method not in METHODS:
+            raise ValueError(
+                f"adversarial method = {self.method!r} is not allowed: use one of "
+                f"{', '.join(METHODS)}"
+            )
+        if self.objective not in OBJECTIVES:
+            raise ValueError(
+                f"adversarial objective = {self.objective!r} is not allowed: use one of "
+                f"{', '.join(OBJECTIVES)}"
+            )
+        if self.add > 6:
+            raise ValueError(
+                f"adversarial add = {self.add!r} is not allowed: a search reports at most 6 "
+                "distinct worst scenarios"
+            )
 
 
 #: The fields of `TuneConfig` that hold one real number.
@@ -835,6 +775,13 @@ class TuneConfig:
     bound, ``{}``: none).
     Evaluation: the true discontinuous loop over ``[0, evaluation_t1]`` with
     ``evaluation_dt``, on the held-out states, before and after.
+    ``risk``: the batch loss minimised, ``"mean"`` or ``"cvar:ALPHA"``, the mean of the worst
+    ``ALPHA`` fraction of the batch (`cvar_weights`; ``ALPHA`` in ``(0, 1]``).
+    ``method``: ``"gradient"`` (the above), ``"cmaes"`` (``steps`` generations of
+    ``population_size``, initial width ``sigma`` in the unconstrained parameters) or
+    ``"nelder-mead"`` (at most ``steps`` iterations from the simplex ``u0``,
+    ``u0 + sigma e_i``), both on the discontinuous loop (`tune`).
+    ``adversarial``: an `AdversarialConfig` (gradient method only), or ``None``.
     """
 
     parameters: tuple[str, ...] | None = None
@@ -859,6 +806,11 @@ class TuneConfig:
     evaluation_t1: float = 2.0
     evaluation_dt: float = 1e-4
     loss: TuningLoss = dataclasses.field(default_factory=TuningLoss)
+    risk: str = "mean"
+    method: str = "gradient"
+    population_size: int = 16
+    sigma: float = 0.5
+    adversarial: "AdversarialConfig | None" = None
 
     def __post_init__(self):
         check_integer("steps", self.steps, lower=0)
@@ -886,10 +838,9 @@ class TuneConfig:
                 )
             bounds = {}
             for name, bound in self.lower_bounds.items():
-                # what resolve_lower_bounds allows: finite, >= 0, of a positive gain
+                # finite and >= 0; resolve_lower_bounds checks the gain takes a lower bound
                 check_real(f"lower bound of {name}", bound)
                 check_nonnegative(f"lower bound of {name}", bound)
-                parameter_constraint(str(name), float(bound))
                 bounds[str(name)] = float(bound)
             object.__setattr__(self, "lower_bounds", bounds)
         box_error = ValueError(
@@ -950,6 +901,27 @@ class TuneConfig:
                 f"loss = {self.loss!r} is not allowed: it must be a TuningLoss or a mapping of "
                 "its fields"
             )
+        parse_risk(self.risk)
+        if self.method not in TUNE_METHODS:
+            raise ValueError(
+                f"method = {self.method!r} is not allowed: use one of {', '.join(TUNE_METHODS)}"
+            )
+        check_integer("population_size", self.population_size, lower=2)
+        check_real("sigma", self.sigma)
+        check_positive("sigma", self.sigma)
+        if isinstance(self.adversarial, Mapping):
+            object.__setattr__(self, "adversarial", AdversarialConfig(**self.adversarial))
+        if self.adversarial is not None:
+            if not isinstance(self.adversarial, AdversarialConfig):
+                raise ValueError(
+                    f"adversarial = {self.adversarial!r} is not allowed: it must be an "
+                    "AdversarialConfig, a mapping of its fields, or None"
+                )
+            if self.method != "gradient":
+                raise ValueError(
+                    f"adversarial tuning is not allowed with method = {self.method!r}: it "
+                    "alternates gradient steps with worst-case searches (method='gradient')"
+                )
 
     def to_dict(self) -> dict[str, Any]:
         """The configuration as JSON-friendly data (`from_dict` inverts it)."""
@@ -965,9 +937,17 @@ class TuneConfig:
         data = dict(data)
         if isinstance(data.get("loss"), Mapping):
             data["loss"] = TuningLoss(**data["loss"])
+        if isinstance(data.get("adversarial"), Mapping):
+            data["adversarial"] = AdversarialConfig(**data["adversarial"])
         if "initial_box" in data:
             data["initial_box"] = tuple(tuple(corner) for corner in data["initial_box"])
         return cls(**data)
+
+    def box_sampler(self) -> BoxSampler:
+        """The initial states of ``initial_box`` as a `BoxSampler` (scenario tuning's default
+        initial-state sampler)."""
+        (x1_lo, x2_lo), (x1_hi, x2_hi) = self.initial_box
+        return BoxSampler(x1_range=(x1_lo, x1_hi), x2_range=(x2_lo, x2_hi))
 
     def epsilon_schedule(self) -> optax.Schedule:
         """``epsilon_k = max(epsilon_start (epsilon_end / epsilon_start)^(k / m), epsilon_end)``
@@ -1002,13 +982,18 @@ class TuneResult:
     ``history``: per step ``step``, ``loss`` (training batch, surrogate at that step's
     ``epsilon``), ``gradient_norm`` (of the unconstrained gradient), ``epsilon``, ``skipped``,
     ``dropped`` (training states left out of the gradient) and each tuned parameter, with a
-    last row at the final gains. ``train_loss_*`` and ``heldout_loss_*``: the surrogate loss
+    last row at the final gains. For CMA-ES and Nelder-Mead a row is a generation or an
+    iteration: ``loss`` is the best discontinuous batch loss so far and the parameters are
+    that candidate's; ``gradient_norm`` and ``epsilon`` are NaN (no gradient, no surrogate).
+    ``train_loss_*`` and ``heldout_loss_*``: the surrogate loss (its batch risk, `risk_value`)
     at ``epsilon_end`` before/after.
     ``evaluation``: the discontinuous loop on the held-out states, ``"before"`` and
     ``"after"`` (`TrajectoryEvaluation.summary`); ``surrogate_evaluation`` the same for the
     smooth surrogate at ``epsilon_end`` (its ``chattering + hidden_chattering`` is its
     estimate of the discontinuous loop's ``chattering``). ``stats``: timings, skipped steps,
-    the lower bounds kept.
+    the lower bounds kept, the method and risk, the number of training scenarios, the
+    scenario sampler and each adversarial round (``adversarial_rounds``: the step, the worst
+    value found and the scenarios added).
     """
 
     system: ClosedLoop
@@ -1094,6 +1079,8 @@ def _write_tune_state(path: Path, fingerprint: str, **fields: Any) -> None:
         arrays[f"optimizer_{i}"] = np.asarray(leaf)
     for i, values in enumerate(fields["history"].values()):
         arrays[f"history_{i}"] = np.asarray(values, dtype=float)
+    for key, value in fields.get("extra", {}).items():
+        arrays[f"extra_{key}"] = np.asarray(value)
     write_arrays(path, arrays)
 
 
@@ -1127,13 +1114,73 @@ def _read_tune_state(path: Path, fingerprint: str, optimizer_state: Any) -> dict
         "skipped_steps": int(saved["skipped_steps"]),
         "step_times": [float(v) for v in saved["step_times"]],
         "compile_time": None if math.isnan(compile_time) else compile_time,
+        "extra": {key[6:]: value for key, value in saved.items() if key.startswith("extra_")},
     }
+
+
+def sample_scenarios(
+    sampler: ScenarioSampler, config: TuneConfig, system: ClosedLoop
+) -> tuple[dict[str, Any], dict[str, Any]]:
+    """``(training, held_out)`` scenarios of ``sampler``: indices ``0 .. batch_size - 1`` and
+    the next ``heldout_size`` of the same design and seed (``config.seed``), so the held-out
+    scenarios are drawn from the same distribution and never trained on. Initial points in
+    error coordinates become plant states with the reference at ``t = 0``."""
+    count = config.batch_size + config.heldout_size
+    drawn = sampler.sample(config.seed, np.arange(count), count)
+    points = np.asarray(drawn.points, dtype=np.float64)
+    if drawn.coordinates != "state":
+        reference = system.reference(0.0)
+        points = points + np.asarray([reference.position, reference.velocity], np.float64)
+
+    def part(start: int, stop: int) -> dict[str, Any]:
+        return {
+            "initial_states": np.asarray(points[start:stop]),
+            "parameters": {
+                name: np.asarray(values[start:stop], dtype=np.float64)
+                for name, values in drawn.parameters.items()
+            },
+            "seeds": np.asarray(drawn.seeds[start:stop], dtype=np.int32),
+        }
+
+    return part(0, config.batch_size), part(config.batch_size, count)
+
+
+def _as_scenario_sampler(scenarios: Any, config: TuneConfig) -> ScenarioSampler | None:
+    """The run's `ScenarioSampler`: as given, or a `ParameterSampler` with initial states
+    uniform in ``config.initial_box``; ``None`` for the nominal run."""
+    if scenarios is None:
+        return None
+    if isinstance(scenarios, ParameterSampler):
+        return ScenarioSampler(config.box_sampler(), scenarios)
+    if isinstance(scenarios, ScenarioSampler | AbstractSampler):
+        return as_scenario_sampler(scenarios)
+    raise ValueError(
+        f"scenarios = {scenarios!r} is not allowed: give a ScenarioSampler, a "
+        "ParameterSampler or an initial-state sampler (BoxSampler(), ...)"
+    )
+
+
+def _nominal_batches(config: TuneConfig, as_scenarios: bool):
+    train, heldout = sample_initial_states(config)
+    if not as_scenarios:
+        return train, heldout
+
+    def scenarios(states):
+        states = np.asarray(states)
+        return {
+            "initial_states": states,
+            "parameters": {},
+            "seeds": np.zeros(len(states), np.int32),
+        }
+
+    return scenarios(train), scenarios(heldout)
 
 
 def tune(
     system: ClosedLoop | str,
     *,
     config: TuneConfig | None = None,
+    scenarios: Any = None,
     optimizer: optax.GradientTransformation | None = None,
     epsilon_schedule: optax.Schedule | None = None,
     callback: Callable[[int, float, dict[str, float]], None] | None = None,
@@ -1141,35 +1188,53 @@ def tune(
     workers: int | None = None,
     progress: AbstractProgress | None = None,
 ) -> TuneResult:
-    """Tune the gains of ``system`` by gradient descent on the `TuningLoss` of its rollout.
+    """Tune the gains of ``system`` on the `TuningLoss` of its rollout: by gradient descent
+    through the smooth surrogate, or by CMA-ES or Nelder-Mead on the discontinuous loop.
 
     By default PT-NTSMC tunes ``K``, ``eta1``, ``eta2`` of (7), (25) and the ENN rates
     ``lambda1..lambda4`` of (34)-(37); the fixed-time SMC ``xi1..xi4`` and ``D2`` of (50)-(51)
-    and the same rates (`DEFAULT_TUNED_PARAMETERS`); ``config.parameters`` names others
-    (``alpha``, ``beta``, ``h``, ``z1``, ...), never ``T1``/``T2``. The switching gain (``K``,
-    ``D2``) stays above the disturbance bound of the controller's model of the plant unless
-    ``config.lower_bounds`` says otherwise (`resolve_lower_bounds`). Each step differentiates
-    the smooth surrogate (`smooth_surrogate`) on the training batch and applies the optimiser
-    to the unconstrained parameters; a training state whose gradient is an outlier
-    (``config.spike_factor``) is left out of that step's gradient, a step with a non-finite
-    loss is skipped (``optax.apply_if_finite``).
+    and the same rates: what the modules declare tuned by default (`parameter`);
+    ``config.parameters`` names others (``alpha``, ``beta``, ``h``, ``z1``, ...), never
+    ``T1``/``T2``. The switching gain (``K``, ``D2``) stays above the disturbance bound of the
+    controller's model of the plant unless ``config.lower_bounds`` says otherwise
+    (`resolve_lower_bounds`). The batch loss is the mean of the per-scenario losses or their
+    CVaR (``config.risk``, `cvar_weights`).
+
+    ``config.method = "gradient"``: each step differentiates the smooth surrogate
+    (`smooth_surrogate`) on the training batch and applies the optimiser to the unconstrained
+    parameters; a training state whose gradient is an outlier (``config.spike_factor``) is
+    left out of that step's gradient, a step with a non-finite loss is skipped
+    (``optax.apply_if_finite``). ``config.adversarial`` alternates the steps with worst-case
+    searches whose worst scenarios join the training batch (`AdversarialConfig`).
+    ``"cmaes"``: ``config.steps`` generations of ``config.population_size`` candidates around
+    the initial gains (width ``config.sigma`` in the unconstrained parameters), each a batch
+    rollout of the discontinuous loop. ``"nelder-mead"``: at most ``config.steps`` iterations
+    of scipy's Nelder-Mead from the simplex ``u0``, ``u0 + sigma e_i``. Every method moves the
+    same unconstrained parameters, so the constraints hold for all of them.
 
     Args:
         system: a [`ClosedLoop`][ptsmc_jax.ClosedLoop], or a controller name for
             [`paper_example`][ptsmc_jax.paper_example] (``"ptntsmc"``, ``"fixed_time"``, ...).
         config: a [`TuneConfig`][ptsmc_jax.TuneConfig] (or a mapping of its fields).
+        scenarios: tune over scenarios instead of the nominal loop: a `ScenarioSampler`
+            (initial states times true-plant, disturbance, ... leaves), a `ParameterSampler`
+            (initial states uniform in ``config.initial_box``) or an initial-state sampler.
+            Training scenarios are its indices ``0 .. batch_size - 1``, held-out ones the next
+            ``heldout_size``; varying ``plant.*`` varies the true plant only (the controller's
+            model stays nominal).
         optimizer: an optax transformation (default: the ``config.optimizer`` alias with
             ``config.learning_rate``).
         epsilon_schedule: overrides the annealing of the surrogate's ``epsilon``.
-        callback: ``callback(step, loss, parameters)``, called after every step.
-        resume: a folder where the state of the run (parameters, optimiser state, history) is
-            written atomically after every step (``tune_state.npz``); a run started again with
-            the same folder, system and configuration continues after the last finished step
-            and gives the result of an uninterrupted run (a different system or configuration
-            raises ``ValueError`` naming the settings that differ; a custom ``optimizer`` or
-            ``epsilon_schedule`` is the caller's to keep the same). ``ptsmc tune`` passes its
-            ``--out``.
-        workers: compute the training gradient in that many worker processes, each pinned to
+        callback: ``callback(step, loss, parameters)``, called after every step (generation,
+            iteration).
+        resume: a folder where the state of the run is written after every step
+            (``tune_state.npz``, or the gradient-free methods' evaluations); a run started
+            again with the same folder, system, scenarios and configuration continues after
+            the last finished step and gives the result of an uninterrupted run (a different
+            system or configuration raises ``ValueError`` naming the settings that differ; a
+            custom ``optimizer`` or ``epsilon_schedule`` is the caller's to keep the same).
+            ``ptsmc tune`` passes its ``--out``.
+        workers: compute the training batch in that many worker processes, each pinned to
             one CPU and given an equal share of the batch (the executor's `Workers` backend,
             which `sweep` uses too); ``None`` computes it in this process (docs/tuning.md,
             "Several CPUs"). With a fixed ``TuneConfig.chunk_size`` the result is the same bit
@@ -1182,7 +1247,7 @@ def tune(
 
     Raises:
         ValueError: for bad input (unknown or predefined names, invalid initial gains, bad
-            configuration), naming it.
+            configuration or scenarios), naming it.
     """
     config = TuneConfig() if config is None else config
     if isinstance(config, Mapping):
@@ -1210,8 +1275,32 @@ def tune(
     bounds = resolve_lower_bounds(system, names, config.lower_bounds)
     name = controller_name(system)
     initial_values = {key: float(value) for key, value in get_parameters(system).items()}
-    u = to_unconstrained(names, initial_values, bounds)
-    train_states, heldout_states = sample_initial_states(config)
+    u = to_unconstrained(system, names, initial_values, bounds)
+    alpha = parse_risk(config.risk)
+    sampler = _as_scenario_sampler(scenarios, config)
+    adversarial = config.adversarial
+    seeded = False
+    train_states: Any
+    heldout_states: Any
+    if sampler is None:
+        train_states, heldout_states = _nominal_batches(config, adversarial is not None)
+    else:
+        sampler.check_system(system)
+        sampler.check_size(config.batch_size + config.heldout_size)
+        if any(leaf.startswith("plant.") for leaf in sampler.names):
+            system = cast(ClosedLoop, with_nominal_model(system))
+        seeded = bool(seed_paths(system))
+        train_states, heldout_states = sample_scenarios(sampler, config, system)
+    space = None
+    if adversarial is not None:
+        from ._worst_case import SearchSpace
+
+        space = ScenarioSampler(config.box_sampler()) if sampler is None else sampler
+        SearchSpace.from_sampler(space)  # refuses a space a search cannot explore
+    chunk_size = config.chunk_size
+    if adversarial is not None and chunk_size is None:
+        # the batch grows by `add` per search: chunks of a divisor of both keep one program
+        chunk_size = math.gcd(config.batch_size, adversarial.add)
     num_steps = step_count(0.0, config.t1, config.dt)
     block = config.checkpoint_every or checkpoint_block(num_steps)
     spec = _RolloutSpec(
@@ -1223,6 +1312,7 @@ def tune(
         block,
         None if config.spike_factor is None else float(config.spike_factor),
         lower_bounds=tuple(bounds.items()),
+        seeded=seeded,
     )
     schedule = config.epsilon_schedule() if epsilon_schedule is None else epsilon_schedule
     transformation = OPTIMIZERS[config.optimizer](config.learning_rate)
@@ -1239,26 +1329,39 @@ def tune(
         for key in ("step", "loss", "gradient_norm", "epsilon", "skipped", "dropped", *names)
     }
 
-    def record(step: int, epsilon: float, value, norm: float, skipped: bool, dropped: int):
+    def record(step: int, epsilon: float, value, norm: float, skipped: bool, dropped: int, at):
         history["step"].append(step)
         history["dropped"].append(dropped)
         history["loss"].append(float(value))
         history["gradient_norm"].append(norm)
         history["epsilon"].append(epsilon)
         history["skipped"].append(float(skipped))
-        for key, parameter in to_constrained(names, u, bounds).items():
+        for key, parameter in to_constrained(system, names, jnp.asarray(at), bounds).items():
             history[key].append(float(parameter))
+
+    def current_values(vector) -> dict[str, float]:
+        constrained = to_constrained(system, names, jnp.asarray(vector), bounds)
+        return {key: float(v) for key, v in constrained.items()}
 
     step_times: list[float] = []
     skipped_steps = 0
     compile_time = None
     first_step, resumed_from = 0, None
+    rounds: list[dict[str, Any]] = []
     state_path = None if resume is None else Path(resume) / TUNE_STATE_FILE
     run_config = _run_config(system, config, optimizer, epsilon_schedule)
+    run_config["scenarios"] = None if sampler is None else sampler.describe()
     fingerprint = run_fingerprint(run_config, system)
+    store = None
     if resume is not None:  # claims the folder, or names the settings that differ
-        ChunkStore(resume, record="tune.json", config=run_config, fingerprint=fingerprint)
-    if state_path is not None and state_path.exists():
+        store = ChunkStore(
+            resume,
+            record="tune.json",
+            config=run_config,
+            fingerprint=fingerprint,
+            progress=progress,
+        )
+    if config.method == "gradient" and state_path is not None and state_path.exists():
         saved = _read_tune_state(state_path, fingerprint, state)
         if progress is not None:
             progress.note(
@@ -1269,9 +1372,12 @@ def tune(
         first_step = resumed_from = saved["next_step"]
         skipped_steps, step_times = saved["skipped_steps"], saved["step_times"]
         compile_time = saved["compile_time"]
+        if adversarial is not None:
+            train_states, rounds = _restore_training(saved["extra"], train_states)
     compiled_here = False
     backend = Devices(jax.devices()[:1]) if workers is None else Workers(workers)
     runners: dict = {}
+    gradient_free = None
     with backend:
 
         def batch_gradient(vector: Array, epsilon: float):
@@ -1283,52 +1389,128 @@ def tune(
                 train_states,
                 spec,
                 backend,
-                config.chunk_size,
+                chunk_size,
                 runners,
+                alpha,
             )
 
-        for step in range(first_step, config.steps):
-            epsilon = float(jnp.asarray(schedule(step)))
-            start = time.perf_counter()
-            value, gradient, dropped = batch_gradient(u, epsilon)
-            value = jax.block_until_ready(value)
-            elapsed = time.perf_counter() - start
-            if not compiled_here:  # the first call of this process compiles
-                compiled_here = True
-                compile_time = elapsed if compile_time is None else compile_time
-            else:
-                step_times.append(elapsed)
-            norm = float(jnp.linalg.norm(gradient))
-            skipped = not (math.isfinite(float(value)) and math.isfinite(norm))
-            skipped_steps += skipped
-            record(step, epsilon, value, norm, skipped, int(dropped))
-            with jax.numpy_dtype_promotion("standard"):
-                updates, state = transformation.update(gradient, state, u)
-                u = jnp.asarray(optax.apply_updates(u, updates))
-            if state_path is not None:
-                _write_tune_state(
-                    state_path,
-                    fingerprint,
-                    next_step=step + 1,
-                    u=u,
-                    optimizer_state=state,
-                    history=history,
-                    skipped_steps=skipped_steps,
-                    step_times=step_times,
-                    compile_time=compile_time,
+        def batch_losses(candidates: np.ndarray) -> np.ndarray:
+            """The discontinuous batch loss of each candidate row (gradient-free tuners)."""
+            (losses,) = _per_state(
+                "population",
+                jnp.asarray(candidates, dtype=u.dtype),
+                jnp.asarray(config.epsilon_end, dtype=float),
+                smoothing,
+                system,
+                train_states,
+                spec._replace(smooth=False),
+                backend,
+                chunk_size,
+                runners,
+            )
+            losses = np.asarray(losses)
+            return np.asarray([risk_value(losses[:, j], alpha) for j in range(losses.shape[1])])
+
+        if config.method == "gradient":
+            for step in range(first_step, config.steps):
+                if adversarial is not None and step % adversarial.every == 0:
+                    assert space is not None
+                    if len(rounds) <= step // adversarial.every:
+                        found_states, found_values, info = adversarial_scenarios(
+                            with_parameters(system, current_values(u)),
+                            space,
+                            adversarial=adversarial,
+                            seed=config.seed + len(rounds),
+                            t1=config.evaluation_t1,
+                            dt=config.evaluation_dt,
+                            tolerance=config.loss.tolerance,
+                        )
+                        train_states = _append_scenarios(train_states, found_states, found_values)
+                        rounds.append({"step": step, **info})
+                epsilon = float(jnp.asarray(schedule(step)))
+                start = time.perf_counter()
+                value, gradient, dropped = batch_gradient(u, epsilon)
+                value = jax.block_until_ready(value)
+                elapsed = time.perf_counter() - start
+                if not compiled_here:  # the first call of this process compiles
+                    compiled_here = True
+                    compile_time = elapsed if compile_time is None else compile_time
+                else:
+                    step_times.append(elapsed)
+                norm = float(jnp.linalg.norm(gradient))
+                skipped = not (math.isfinite(float(value)) and math.isfinite(norm))
+                skipped_steps += skipped
+                record(step, epsilon, value, norm, skipped, int(dropped), u)
+                with jax.numpy_dtype_promotion("standard"):
+                    updates, state = transformation.update(gradient, state, u)
+                    u = jnp.asarray(optax.apply_updates(u, updates))
+                if state_path is not None:
+                    _write_tune_state(
+                        state_path,
+                        fingerprint,
+                        next_step=step + 1,
+                        u=u,
+                        optimizer_state=state,
+                        history=history,
+                        skipped_steps=skipped_steps,
+                        step_times=step_times,
+                        compile_time=compile_time,
+                        extra=_training_extra(train_states, rounds) if adversarial else {},
+                    )
+                if callback is not None:
+                    callback(step, float(value), current_values(u))
+        else:
+            last = {"time": time.perf_counter()}
+
+            def on_step(step: int, loss: float, best: np.ndarray) -> None:
+                nonlocal compile_time
+                now = time.perf_counter()
+                if step == 0:
+                    compile_time = now - last["time"]
+                else:
+                    step_times.append(now - last["time"])
+                last["time"] = now
+                record(step, math.nan, loss, math.nan, False, 0, best)
+                if callback is not None:
+                    callback(step, float(loss), current_values(best))
+
+            u0 = np.asarray(u, dtype=np.float64)
+            if config.method == "cmaes":
+                gradient_free = cmaes(
+                    batch_losses,
+                    u0,
+                    generations=config.steps,
+                    population_size=config.population_size,
+                    sigma=config.sigma,
+                    seed=config.seed,
+                    store=store,
+                    on_step=on_step,
                 )
-            if callback is not None:
-                current = {key: float(v) for key, v in to_constrained(names, u, bounds).items()}
-                callback(step, float(value), current)
+            else:
+                gradient_free = nelder_mead(
+                    batch_losses,
+                    u0,
+                    iterations=config.steps,
+                    sigma=config.sigma,
+                    store=store,
+                    on_step=on_step,
+                )
+            if gradient_free.resumed and progress is not None:
+                progress.note(f"resuming: {gradient_free.resumed} evaluations reused from {resume}")
+            u = jnp.asarray(gradient_free.u, dtype=u.dtype)
 
         epsilon_end = config.epsilon_end
         if epsilon_schedule is not None:
             epsilon_end = float(jnp.asarray(epsilon_schedule(config.steps)))
-        final_value, final_gradient, final_dropped = batch_gradient(u, epsilon_end)
-        final_norm = float(jnp.linalg.norm(final_gradient))
-        record(config.steps, epsilon_end, final_value, final_norm, False, int(final_dropped))
+        if config.method == "gradient":
+            final_value, final_gradient, final_dropped = batch_gradient(u, epsilon_end)
+            final_norm = float(jnp.linalg.norm(final_gradient))
+            record(config.steps, epsilon_end, final_value, final_norm, False, int(final_dropped), u)
+        else:
+            assert gradient_free is not None
+            record(config.steps, math.nan, gradient_free.loss, math.nan, False, 0, u)
 
-        u0 = to_unconstrained(names, initial_values, bounds)
+        u0 = to_unconstrained(system, names, initial_values, bounds)
         end = jnp.asarray(epsilon_end, dtype=float)
 
         def surrogate_loss(vector, states):
@@ -1341,10 +1523,10 @@ def tune(
                 states,
                 spec,
                 backend,
-                config.chunk_size,
+                chunk_size,
                 runners,
             )
-            return float(np.mean(np.asarray(values)))
+            return risk_value(np.asarray(values), alpha)
 
         surrogate_losses = {
             f"{label}_loss_{when}": surrogate_loss(vector, states)
@@ -1352,17 +1534,34 @@ def tune(
             for when, vector in (("before", u0), ("after", u))
         }
 
-    tuned_values = {key: float(v) for key, v in to_constrained(names, u, bounds).items()}
+    tuned_values = current_values(u)
     tuned = with_parameters(system, tuned_values)
 
     def held_out(candidate: ClosedLoop) -> dict[str, Any]:
-        return evaluate_gains(
-            candidate,
-            heldout_states,
-            t1=config.evaluation_t1,
-            dt=config.evaluation_dt,
-            loss=config.loss,
-        ).summary()
+        if isinstance(heldout_states, Mapping):
+            batch = jax.tree.map(jnp.asarray, dict(heldout_states))
+            evaluation = _evaluate_jit(
+                candidate,
+                batch,
+                float(config.evaluation_t1),
+                float(config.evaluation_dt),
+                config.loss,
+                None,
+                True,
+                seeded,
+            )
+        else:
+            evaluation = evaluate_gains(
+                candidate,
+                heldout_states,
+                t1=config.evaluation_t1,
+                dt=config.evaluation_dt,
+                loss=config.loss,
+            )
+        summary = evaluation.summary()
+        if alpha != 1.0:
+            summary["risk"] = risk_value(np.asarray(evaluation.loss), alpha)
+        return summary
 
     candidates = (("before", system), ("after", tuned))
     evaluation = {label: held_out(candidate) for label, candidate in candidates}
@@ -1371,16 +1570,25 @@ def tune(
         for label, candidate in candidates
     }
     stats = {
-        "gradient": config.gradient,
-        "checkpoint_block": block if config.gradient == "reverse" else None,
+        "method": config.method,
+        "risk": config.risk,
+        "gradient": config.gradient if config.method == "gradient" else None,
+        "checkpoint_block": block
+        if config.method == "gradient" and config.gradient == "reverse"
+        else None,
         "rollout_steps": num_steps,
         "workers": workers,
         "first_step_seconds": compile_time,
         "mean_step_seconds": float(np.mean(step_times)) if step_times else None,
+        "step_seconds": [float(v) for v in step_times],
         "skipped_steps": int(skipped_steps),
         "lower_bounds": bounds,
         "resumed_from_step": resumed_from,
         "dropped_state_gradients": int(sum(history["dropped"][:-1])),
+        "batch_evaluations": None if gradient_free is None else gradient_free.evaluations,
+        "training_scenarios": int(np.shape(_states_of(train_states))[0]),
+        "scenarios": None if sampler is None else sampler.describe(),
+        "adversarial_rounds": rounds if adversarial is not None else None,
     }
     return TuneResult(
         system=tuned,
@@ -1394,6 +1602,50 @@ def tune(
         stats=stats,
         config=config,
     )
+
+
+def _states_of(batch: Any) -> Any:
+    return batch["initial_states"] if isinstance(batch, Mapping) else batch
+
+
+def _append_scenarios(batch: dict[str, Any], states: np.ndarray, values: dict[str, np.ndarray]):
+    """The training scenarios with the adversary's found ones appended (seed 0: the search
+    rolls the loop out as it is)."""
+    parameters = {
+        name: np.concatenate([column, np.asarray(values[name], dtype=np.float64)])
+        for name, column in batch["parameters"].items()
+    }
+    return {
+        "initial_states": np.concatenate([np.asarray(batch["initial_states"]), states]),
+        "parameters": parameters,
+        "seeds": np.concatenate([np.asarray(batch["seeds"]), np.zeros(len(states), np.int32)]),
+    }
+
+
+def _training_extra(batch: dict[str, Any], rounds: list[dict[str, Any]]) -> dict[str, Any]:
+    """The adversarial run's training batch and rounds, for tune_state.npz."""
+    arrays = {
+        "train_states": np.asarray(batch["initial_states"]),
+        "train_seeds": np.asarray(batch["seeds"]),
+        "train_names": np.asarray(list(batch["parameters"]), dtype=str),
+        "rounds": np.asarray(dumps(rounds)),
+    }
+    for i, column in enumerate(batch["parameters"].values()):
+        arrays[f"train_parameter_{i}"] = np.asarray(column)
+    return arrays
+
+
+def _restore_training(extra: dict[str, Any], batch: dict[str, Any]):
+    """Inverse of `_training_extra`."""
+    names = [str(name) for name in extra["train_names"]]
+    restored = {
+        "initial_states": np.asarray(extra["train_states"]),
+        "parameters": {
+            name: np.asarray(extra[f"train_parameter_{i}"]) for i, name in enumerate(names)
+        },
+        "seeds": np.asarray(extra["train_seeds"]).astype(np.int32),
+    }
+    return restored, json.loads(str(extra["rounds"]))
 
 
 # ---------------------------------------------------------------------------------------------

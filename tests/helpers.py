@@ -42,3 +42,21 @@ def scalar_observation(z, control=None) -> pj.Observation:
         control=zero if control is None else jnp.asarray(control),
         estimate=zero,
     )
+
+
+#: The short tuning of the tuning tests: horizon 0.3 s at dt = 1e-3, 4 states. dt = 1e-3 needs a
+#: wide boundary layer for the surrogate to be smooth on the step grid: K dt / epsilon and
+#: (1/I) dt / friction_smoothing both below 1 (docs/tuning.md).
+SHORT_TUNE_CONFIG = pj.TuneConfig(
+    steps=4,
+    batch_size=4,
+    heldout_size=4,
+    seed=1,
+    t1=0.3,
+    dt=1e-3,
+    epsilon_start=0.1,
+    epsilon_end=0.05,
+    friction_smoothing=0.025,
+    evaluation_t1=0.3,
+    evaluation_dt=1e-3,
+)

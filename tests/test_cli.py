@@ -163,3 +163,11 @@ def test_tune_help_defaults_are_tune_configs():
     config = pj.TuneConfig()
     for field, value in TUNE_DEFAULTS.items():
         assert getattr(config, field) == value, field
+
+
+def test_adversarial_help_defaults_are_adversarial_configs():
+    from ptsmc_jax._cli_tune import ADVERSARIAL_DEFAULTS
+
+    config = pj.AdversarialConfig()
+    for field, value in ADVERSARIAL_DEFAULTS.items():
+        assert getattr(config, field) == value, field

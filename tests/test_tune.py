@@ -16,6 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 import pytest
+from helpers import SHORT_TUNE_CONFIG
 
 import ptsmc_jax as pj
 from ptsmc_jax import cli
@@ -34,21 +35,7 @@ from ptsmc_jax._tune import (
     to_unconstrained,
 )
 
-# dt = 1e-3 needs a wide boundary layer for the surrogate to be smooth on the step grid:
-# K dt / epsilon and (1/I) dt / friction_smoothing both below 1 (docs/tuning.md).
-CONFIG = pj.TuneConfig(
-    steps=4,
-    batch_size=4,
-    heldout_size=4,
-    seed=1,
-    t1=0.3,
-    dt=1e-3,
-    epsilon_start=0.1,
-    epsilon_end=0.05,
-    friction_smoothing=0.025,
-    evaluation_t1=0.3,
-    evaluation_dt=1e-3,
-)
+CONFIG = SHORT_TUNE_CONFIG
 
 
 @pytest.fixture(scope="module")
@@ -73,7 +60,7 @@ def test_gradient_matches_central_finite_differences(result):
     spec = _spec(system, "reverse")
     assert dict(spec.lower_bounds).keys() == {"K"}  # the bounded reparametrisation is checked too
     values = {k: float(v) for k, v in get_parameters(system).items()}
-    u0 = to_unconstrained(spec.names, values, dict(spec.lower_bounds))
+    u0 = to_unconstrained(system, spec.names, values, dict(spec.lower_bounds))
     states, _ = sample_initial_states(CONFIG)
     epsilon, smoothing = jnp.asarray(0.1), jnp.asarray(0.025)
     _, reverse, dropped = _loss_and_gradient(u0, epsilon, smoothing, system, states, spec)
@@ -105,14 +92,15 @@ def test_constraints_hold_after_any_number_of_steps(dtype):
     names = ("K", "eta1", "eta2", "alpha", "lambda1", "lambda4")
     bounds = {"K": 22.5}
     allowed = {"eta1": (0.0, 1.0), "eta2": (0.0, 1.0), "K": (22.5, np.inf)}
+    system = pj.paper_example("ptntsmc")
 
     def check(u):
-        for name, value in to_constrained(names, u, bounds).items():
+        for name, value in to_constrained(system, names, u, bounds).items():
             lower, upper = allowed.get(name, (0.0, np.inf))
             assert np.isfinite(value) and lower < value < upper, (name, value)
         # The constructors accept them: the same checks `with_parameters` runs.
-        values = {k: float(v) for k, v in to_constrained(names, u, bounds).items()}
-        with_parameters(pj.paper_example("ptntsmc"), values)
+        values = {k: float(v) for k, v in to_constrained(system, names, u, bounds).items()}
+        with_parameters(system, values)
 
     for extreme in (-1e30, -1e3, -40.0, 40.0, 1e3, 1e30):
         check(jnp.full((len(names),), extreme, dtype))
@@ -326,8 +314,8 @@ def test_lower_bounds_default_to_the_disturbance_bound_and_are_checked():
     with pytest.raises(ValueError, match=pattern):
         pj.tune(weak, config=CONFIG)
     # ... unless the bound is lowered or removed.
-    u = to_unconstrained(("K",), {"K": 20.0}, {"K": 10.0})
-    assert float(to_constrained(("K",), u, {"K": 10.0})["K"]) == pytest.approx(20.0)
+    u = to_unconstrained(pt, ("K",), {"K": 20.0}, {"K": 10.0})
+    assert float(to_constrained(pt, ("K",), u, {"K": 10.0})["K"]) == pytest.approx(20.0)
 
 
 @pytest.mark.parametrize("ratio", [0.0, 0.3, 0.55, 0.8])

@@ -686,12 +686,18 @@ def test_log_radius_messages_use_the_python_names():
         ({"K": float("nan")}, r"lower bound of K = nan is not allowed"),
         ({"K": math.inf}, r"lower bound of K = inf is not allowed"),
         ({"K": "a"}, r"lower bound of K = 'a' is not allowed"),
-        ({"eta1": 0.1}, r"lower bound for 'eta1' is not allowed: eta1 lies in"),
     ],
 )
 def test_tune_config_checks_lower_bounds(bounds, message):
     with pytest.raises(ValueError, match=message):
         pj.TuneConfig(lower_bounds=bounds)
+
+
+def test_only_positive_gains_take_a_lower_bound():
+    # Which gains take one is the system's declaration (ParameterInfo.constraint): the
+    # configuration alone cannot tell, so resolve_lower_bounds (called by tune) refuses it.
+    with pytest.raises(ValueError, match=r"lower bound for 'eta1' is not allowed: eta1 lies in"):
+        pj.resolve_lower_bounds(pj.paper_example(), ("eta1",), {"eta1": 0.1})
 
 
 def test_tune_config_keeps_valid_lower_bounds():
