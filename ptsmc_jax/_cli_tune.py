@@ -440,7 +440,9 @@ def _tune_and_report(args, system, config, scenarios, progress, notes, out: Path
     from .plotting import tuning_history_figure
 
     figure = tuning_history_figure(
-        result.history, title=f"ptsmc tune --controller {args.controller}"
+        result.history,
+        title=f"ptsmc tune --controller {args.controller} --method {config.method}",
+        initial=result.initial_parameters,
     )
     figure.savefig(out / "loss_curve.png", dpi=130)
     plt.close(figure)

@@ -180,3 +180,34 @@ def test_convergence_times_beyond_the_bounds_are_explained(ax):
     _, bare = plt.subplots()
     plotting.convergence_time_plot(times, bounds={"T2": 0.5}, ax=bare, caption=None)
     assert bare.get_xlabel() == ""
+
+
+def test_tuning_figure_says_what_a_gradient_free_history_holds():
+    """CMA-ES and Nelder-Mead histories (epsilon NaN) plot the discontinuous best loss per
+    generation, the parameters relative to the initial gains given, not to the first row."""
+    nan = float("nan")
+    history = {
+        "step": np.arange(3.0),
+        "loss": np.asarray([3.0, 2.0, 2.0]),
+        "gradient_norm": np.full(3, nan),
+        "epsilon": np.full(3, nan),
+        "skipped": np.zeros(3),
+        "dropped": np.zeros(3),
+        "K": np.asarray([40.0, 45.0, 50.0]),
+    }
+    figure = plotting.tuning_history_figure(history, initial={"K": 30.0})
+    left, right = figure.axes
+    assert left.get_ylabel() == "training loss, discontinuous (best so far)"
+    assert left.get_xlabel() == "generation / iteration"
+    assert right.get_ylabel() == "parameter / initial value"
+    np.testing.assert_allclose(
+        np.asarray(right.lines[0].get_ydata(), float), [40 / 30, 45 / 30, 50 / 30]
+    )
+    plt.close(figure)
+    gradient = history | {"epsilon": np.full(3, 0.1)}
+    figure = plotting.tuning_history_figure(gradient)
+    assert figure.axes[0].get_ylabel() == "training loss (surrogate)"
+    np.testing.assert_allclose(
+        np.asarray(figure.axes[1].lines[0].get_ydata(), float), [1.0, 45 / 40, 50 / 40]
+    )
+    plt.close(figure)

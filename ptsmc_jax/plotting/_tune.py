@@ -19,6 +19,16 @@ from numpy.typing import ArrayLike
 HISTORY_COLUMNS = ("step", "loss", "gradient_norm", "epsilon", "skipped", "dropped")
 
 
+def _gradient_free(history: Mapping[str, ArrayLike]) -> bool:
+    """A CMA-ES or Nelder-Mead history: its rows have no surrogate (``epsilon`` all NaN)."""
+    epsilon = np.asarray(history.get("epsilon", [0.0]), dtype=float)
+    return bool(epsilon.size) and bool(np.all(np.isnan(epsilon)))
+
+
+def _step_label(history: Mapping[str, ArrayLike]) -> str:
+    return "generation / iteration" if _gradient_free(history) else "optimiser step"
+
+
 def _axes(ax: Axes | None) -> Axes:
     if ax is None:
         _, ax = plt.subplots(figsize=(6.4, 3.8), layout="constrained")
@@ -32,7 +42,8 @@ def tuning_loss_plot(
     label: str | None = None,
     **kwargs,
 ) -> list[Line2D]:
-    """The training loss (smooth surrogate at each step's ``epsilon``) against the step."""
+    """The training loss against the step: the smooth surrogate at each step's ``epsilon``
+    (gradient tuning), or the discontinuous loop's best loss so far (CMA-ES, Nelder-Mead)."""
     ax = _axes(ax)
     try:
         lines = ax.semilogy(
@@ -40,7 +51,12 @@ def tuning_loss_plot(
         )
     except AttributeError as error:
         raise TypeError(f"unknown plot keyword: {error}") from None
-    ax.set(xlabel="optimiser step", ylabel="training loss (surrogate)")
+    ylabel = (
+        "training loss, discontinuous (best so far)"
+        if _gradient_free(history)
+        else "training loss (surrogate)"
+    )
+    ax.set(xlabel=_step_label(history), ylabel=ylabel)
     return lines
 
 
@@ -49,28 +65,40 @@ def tuning_parameters_plot(
     *,
     ax: Axes | None = None,
     names: Sequence[str] | None = None,
+    initial: Mapping[str, float] | None = None,
     **kwargs,
 ) -> list[Line2D]:
-    """Each tuned parameter relative to its initial value, against the step (log axis)."""
+    """Each tuned parameter relative to its initial value (``initial``, e.g.
+    ``TuneResult.initial_parameters``; default the history's first row), against the step."""
     ax = _axes(ax)
     names = [n for n in history if n not in HISTORY_COLUMNS] if names is None else list(names)
     step = np.asarray(history["step"])
     lines = []
     for name in names:
         values = np.asarray(history[name], dtype=float)
+        start = values[0] if initial is None else float(initial[name])
         try:
-            lines += ax.semilogy(step, values / values[0], label=name, **kwargs)
+            lines += ax.semilogy(step, values / start, label=name, **kwargs)
         except AttributeError as error:
             raise TypeError(f"unknown plot keyword: {error}") from None
-    ax.set(xlabel="optimiser step", ylabel="parameter / initial value")
+    ylabel = "parameter / first row" if initial is None else "parameter / initial value"
+    if initial is None and not _gradient_free(history):
+        ylabel = "parameter / initial value"  # a gradient history's first row is the start
+    ax.set(xlabel=_step_label(history), ylabel=ylabel)
     return lines
 
 
-def tuning_history_figure(history: Mapping[str, ArrayLike], *, title: str | None = None) -> Figure:
-    """A two-panel figure: `tuning_loss_plot` and `tuning_parameters_plot`."""
+def tuning_history_figure(
+    history: Mapping[str, ArrayLike],
+    *,
+    title: str | None = None,
+    initial: Mapping[str, float] | None = None,
+) -> Figure:
+    """A two-panel figure: `tuning_loss_plot` and `tuning_parameters_plot` (relative to
+    ``initial`` if given)."""
     figure, (left, right) = plt.subplots(1, 2, figsize=(11, 3.8), layout="constrained")
     tuning_loss_plot(history, ax=left)
-    tuning_parameters_plot(history, ax=right)
+    tuning_parameters_plot(history, ax=right, initial=initial)
     for ax in (left, right):
         ax.grid(alpha=0.3, which="both")
     right.legend(fontsize=7, ncol=2)
