@@ -176,13 +176,11 @@ def key(pair: Pair) -> str:
 
 
 def predefined_bound() -> float:
-    """``T1 + T2`` of the default PT-NTSMC: the line every controller is compared with."""
-    controller = pt.paper_example("ptntsmc", "exact").controller
-    assert isinstance(controller, pt.SlidingModeController)
-    surface, law = controller.surface, controller.reaching_law
-    assert isinstance(surface, pt.PredefinedTimeSurface)
-    assert isinstance(law, pt.PredefinedTimeReachingLaw)
-    return float(surface.T1) + float(law.T2)
+    """``T1 + T2`` of the default PT-NTSMC (`ptsmc_jax.predefined_bound`): the line every
+    controller is compared with."""
+    bound = pt.predefined_bound(pt.paper_example("ptntsmc", "exact"))
+    assert bound is not None
+    return bound
 
 
 def switching_gain(system: pt.ClosedLoop) -> float:

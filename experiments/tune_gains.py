@@ -40,7 +40,6 @@ the two controllers in two processes, each pinned to one CPU (about 25 minutes o
 
 import argparse
 import dataclasses
-import json
 import math
 import os
 import re
@@ -62,8 +61,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 import ptsmc_jax as pt  # noqa: E402
-from ptsmc_jax._execute import decode_float, to_json, write_json  # noqa: E402
-from ptsmc_jax._sweep import predefined_bound  # noqa: E402
+from ptsmc_jax._execute import read_json, to_json, write_json  # noqa: E402
 from ptsmc_jax._tune import save_tuning  # noqa: E402
 from ptsmc_jax.plotting import tuning_history_figure, tuning_loss_plot  # noqa: E402
 
@@ -116,21 +114,6 @@ class TuneGainsConfig:
 
 
 # ------------------------------------------------------------------------------ the space
-
-
-def _decoded(value: Any) -> Any:
-    if isinstance(value, dict):
-        return {key: _decoded(item) for key, item in value.items()}
-    if isinstance(value, list):
-        return [_decoded(item) for item in value]
-    if value in ("inf", "-inf", "nan"):
-        return decode_float(value)
-    return value
-
-
-def read_json(path: Path) -> Any:
-    """A JSON file the toolkit wrote, its ``"inf"``/``"nan"`` strings read back as floats."""
-    return _decoded(json.loads(path.read_text()))
 
 
 def with_sinusoid(system: pt.ClosedLoop) -> pt.ClosedLoop:
@@ -363,8 +346,9 @@ def robust_table(config: TuneGainsConfig, runs) -> str:
         "deviation (min–max) over the seeds; the defaults are one system.",
         "",
         "| controller | gains | (a) settling mean [s] | (a) settling max [s] | (a) ITAE "
-        "| (a) effort | (a) chattering | (a) loss | (b) worst-case settling [s] |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| (a) effort | (a) chattering | (a) loss | (b) worst-case settling [s] "
+        "| switching gain (K, D2) | run, evaluation included [s] |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for controller, ways in runs.items():
         for way in ("default", *WAYS):
@@ -378,6 +362,8 @@ def robust_table(config: TuneGainsConfig, runs) -> str:
                 spread([h["chattering"] for h in held]),
                 spread([h["loss"] for h in held]),
                 spread([record["worst_case"]["settling_time"] for record in records]),
+                spread([switching_gain(controller, record) for record in records]),
+                spread([record["seconds"] for record in records]),
             ]
             lines.append(f"| {LABELS[controller]} | {way} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
@@ -390,7 +376,7 @@ def beyond_the_bound(config: TuneGainsConfig, runs) -> list[dict[str, Any]]:
     found = []
     for controller, ways in runs.items():
         nominal = pt.paper_example(controller, config.approximator)
-        bound = predefined_bound(nominal)
+        bound = pt.predefined_bound(nominal)
         if bound is None:
             continue
         for way in WAYS:
@@ -402,6 +388,7 @@ def beyond_the_bound(config: TuneGainsConfig, runs) -> list[dict[str, Any]]:
                 x0 = np.asarray([scenario.pop("x1_0"), scenario.pop("x2_0")])
                 row = {"controller": controller, "way": way, "seed": record["seed"]}
                 row["found"] = worst["settling_time"]
+                row["parameters"] = record["parameters"]
                 row["scenario"] = worst["scenario"]
                 for approximator in (config.approximator, "exact"):
                     base = with_sinusoid(pt.paper_example(controller, approximator))
@@ -432,18 +419,27 @@ def beyond_table(rows: list[dict[str, Any]]) -> str:
         "Worst cases found beyond T1 + T2 = 1 s, simulated again over 3 s (settling time [s]; "
         "exact: the controller's model is the true arm):",
         "",
-        "| controller | way | seed | scenario | found | tuned, ENN | tuned, exact | default, ENN "
-        "| default, exact |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| controller | way | seed | scenario | tuned gains | found | tuned, ENN | tuned, exact "
+        "| default, ENN | default, exact |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for row in rows:
         scenario = ", ".join(f"{k} = {v:.3g}" for k, v in row["scenario"].items())
+        gains = ", ".join(f"{k} = {v:.4g}" for k, v in row["parameters"].items())
         lines.append(
-            f"| {LABELS[row['controller']]} | {row['way']} | {row['seed']} | {scenario} "
+            f"| {LABELS[row['controller']]} | {row['way']} | {row['seed']} | {scenario} | {gains} "
             f"| {row['found']:.3g} | {row['tuned_enn']:.3g} | {row['tuned_exact']:.3g} "
             f"| {row['default_enn']:.3g} | {row['default_exact']:.3g} |"
         )
     return "\n".join(lines)
+
+
+def switching_gain(controller: str, record: dict[str, Any]) -> float:
+    """The switching gain (``K`` of (25), ``D2`` of (51)) a run ended with (default: its own)."""
+    system = pt.paper_example(controller)
+    name = pt.switching_gain_name(system)
+    assert name is not None
+    return record.get("parameters", {}).get(name, float(pt.get_parameters(system)[name]))
 
 
 def write_between(page: Path, markers: tuple[str, str], text: str) -> None:
@@ -508,7 +504,7 @@ def figures(config: TuneGainsConfig, runs) -> None:
                 s=18,
                 label=LABELS[controller] if j == 0 else None,
             )
-    bound = predefined_bound(pt.paper_example("ptntsmc"))
+    bound = pt.predefined_bound(pt.paper_example("ptntsmc"))
     if bound is not None:  # the held-out scenarios all settle far below it
         axes[1].axhline(bound, color="C0", ls="--", lw=0.8, label="T1 + T2 of PT-NTSMC")
     for ax, title in zip(

@@ -261,13 +261,11 @@ def make_cases(config: WorstCaseConfig, box) -> list[Case]:
 
 
 def requirement_start() -> float:
-    """``T1 + T2`` of the default PT-NTSMC: the window of both controllers starts there."""
-    controller = pt.paper_example("ptntsmc", "exact").controller
-    assert isinstance(controller, pt.SlidingModeController)
-    surface, law = controller.surface, controller.reaching_law
-    assert isinstance(surface, pt.PredefinedTimeSurface)
-    assert isinstance(law, pt.PredefinedTimeReachingLaw)
-    return float(surface.T1) + float(law.T2)
+    """``T1 + T2`` of the default PT-NTSMC (`ptsmc_jax.predefined_bound`): the window of both
+    controllers starts there."""
+    bound = pt.predefined_bound(pt.paper_example("ptntsmc", "exact"))
+    assert bound is not None
+    return bound
 
 
 def with_sinusoid(system: pt.ClosedLoop) -> pt.ClosedLoop:

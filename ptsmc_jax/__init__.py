@@ -163,6 +163,7 @@ if TYPE_CHECKING:
         SweepResult as SweepResult,
         largest_settling_time_by_decade as largest_settling_time_by_decade,
         load_sweep as load_sweep,
+        predefined_bound as predefined_bound,
         sweep as sweep,
     )
     from ._tune import (

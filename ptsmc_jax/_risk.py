@@ -62,15 +62,22 @@ def cvar_weights(values: ArrayLike, alpha: float) -> Array:
     return weights
 
 
+def cvar(values: ArrayLike, alpha: float) -> Array:
+    """``CVaR_alpha`` of a batch of losses (traceable: `_combine_state_gradients` jits it, the
+    gradient-free tuners vmap it over candidates): ``sum_b w_b J_b`` with `cvar_weights`, the
+    mean for ``alpha = 1``; NaN if any loss is NaN, as a diverged scenario makes it."""
+    values = jnp.asarray(values)
+    if alpha == 1.0:
+        return jnp.mean(values)
+    weights = cvar_weights(jnp.where(jnp.isnan(values), jnp.inf, values), alpha)
+    value = jnp.sum(jnp.where(weights > 0, weights * values, 0.0))
+    return jnp.where(jnp.any(jnp.isnan(values)), jnp.nan, value)
+
+
 def risk_value(values: ArrayLike, alpha: float) -> float:
-    """``CVaR_alpha`` of a batch of losses as a float (``alpha = 1``: the mean; NaN if any loss
-    is NaN, as a diverged scenario makes it)."""
+    """`cvar` of a batch of losses as a float (``alpha = 1``: NumPy's mean, the number `tune`
+    reported before the CVaR existed)."""
     losses = np.asarray(values, dtype=np.float64)
     if alpha == 1.0:
         return float(np.mean(losses))
-    if np.any(np.isnan(losses)):
-        return math.nan
-    ordered = np.sort(losses)[::-1]
-    mass = alpha * ordered.size
-    weights = np.clip(mass - np.arange(ordered.size), 0.0, 1.0) / mass
-    return float(np.sum(np.where(weights > 0, weights * ordered, 0.0)))
+    return float(cvar(losses, alpha))

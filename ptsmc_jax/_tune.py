@@ -75,7 +75,7 @@ from ._params import (
     to_unconstrained,
     with_parameters,
 )
-from ._risk import cvar_weights, parse_risk, risk_value
+from ._risk import cvar, cvar_weights, parse_risk, risk_value
 from ._samplers import AbstractSampler, BoxSampler
 from ._scenario import (
     ParameterSampler,
@@ -533,27 +533,18 @@ def _combine_state_gradients(values, gradients, spike_factor: float | None, alph
     keep = finite
     if spike_factor is not None:
         keep = keep & (norms <= spike_factor * jnp.nanmedian(norms))
-    kept = jnp.sum(keep)
+    value = cvar(values, alpha)
     if alpha == 1.0:
-        value = jnp.mean(values)
-        denominator = jnp.maximum(kept, 1).astype(gradients.dtype)
-        gradient = jnp.sum(jnp.where(keep[:, None], gradients, 0.0), axis=0) / denominator
+        weights = jnp.ones_like(values)
     else:
         weights = cvar_weights(jnp.where(jnp.isnan(values), jnp.inf, values), alpha)
-        value = jnp.where(
-            jnp.any(jnp.isnan(values)),
-            jnp.nan,
-            jnp.sum(jnp.where(weights > 0, weights * values, 0.0)),
-        )
-        kept_weights = jnp.where(keep, weights, 0.0)
-        total = jnp.sum(kept_weights)
-        gradient = jnp.sum(
-            jnp.where(keep[:, None], kept_weights[:, None] * gradients, 0.0), axis=0
-        ) / jnp.where(total > 0, total, 1.0)
-        kept = jnp.sum(keep & (weights > 0)) + jnp.sum(weights == 0)
+    kept_weights = jnp.where(keep, weights, 0.0)
+    total = jnp.sum(kept_weights)
+    gradient = jnp.sum(jnp.where(keep[:, None], kept_weights[:, None] * gradients, 0.0), axis=0)
+    gradient = gradient / jnp.where(total > 0, total, 1.0)
     # NaN gradients with a NaN loss, so that optax.apply_if_finite skips the update.
-    gradient = jnp.where(jnp.isfinite(value) & (kept > 0), gradient, jnp.nan)
-    return value, gradient, values.shape[0] - kept
+    gradient = jnp.where(jnp.isfinite(value) & (total > 0), gradient, jnp.nan)
+    return value, gradient, jnp.sum((weights > 0) & ~keep)
 
 
 _PER_STATE = {
@@ -1408,8 +1399,8 @@ def tune(
                 chunk_size,
                 runners,
             )
-            losses = np.asarray(losses)
-            return np.asarray([risk_value(losses[:, j], alpha) for j in range(losses.shape[1])])
+            # (states, candidates): the risk of each candidate's column
+            return np.asarray(jax.vmap(lambda column: cvar(column, alpha), in_axes=1)(losses))
 
         if config.method == "gradient":
             for step in range(first_step, config.steps):
@@ -1538,26 +1529,16 @@ def tune(
     tuned = with_parameters(system, tuned_values)
 
     def held_out(candidate: ClosedLoop) -> dict[str, Any]:
-        if isinstance(heldout_states, Mapping):
-            batch = jax.tree.map(jnp.asarray, dict(heldout_states))
-            evaluation = _evaluate_jit(
-                candidate,
-                batch,
-                float(config.evaluation_t1),
-                float(config.evaluation_dt),
-                config.loss,
-                None,
-                True,
-                seeded,
-            )
-        else:
-            evaluation = evaluate_gains(
-                candidate,
-                heldout_states,
-                t1=config.evaluation_t1,
-                dt=config.evaluation_dt,
-                loss=config.loss,
-            )
+        scenarios = heldout_states if isinstance(heldout_states, Mapping) else None
+        evaluation = evaluate_gains(
+            candidate,
+            _states_of(heldout_states),
+            t1=config.evaluation_t1,
+            dt=config.evaluation_dt,
+            loss=config.loss,
+            parameters=None if scenarios is None else scenarios["parameters"],
+            seeds=scenarios["seeds"] if scenarios is not None and seeded else None,
+        )
         summary = evaluation.summary()
         if alpha != 1.0:
             summary["risk"] = risk_value(np.asarray(evaluation.loss), alpha)

@@ -15,7 +15,7 @@ from helpers import SHORT_TUNE_CONFIG
 
 import ptsmc_jax as pj
 from ptsmc_jax import cli
-from ptsmc_jax._execute import read_arrays
+from ptsmc_jax._execute import CallbackProgress, read_arrays
 from ptsmc_jax._risk import cvar_weights, parse_risk, risk_value
 from ptsmc_jax._tune import TUNE_STATE_FILE, _combine_state_gradients, read_history, save_tuning
 
@@ -218,10 +218,17 @@ def test_constraints_hold_for_every_method(gradient_free_runs, scenario_run):
 
 def test_a_resumed_gradient_free_run_replays_its_evaluations(gradient_free_runs):
     for method, (result, out) in gradient_free_runs.items():
-        config = result.config
-        again = pj.tune("ptntsmc", config=config, resume=out)
+        notes: list[str] = []
+        progress = CallbackProgress(lambda done, total: None, on_note=notes.append)
+        again = pj.tune("ptntsmc", config=result.config, resume=out, progress=progress)
         assert again.parameters == result.parameters, method
         np.testing.assert_array_equal(again.history["loss"], result.history["loss"])
+        # every evaluation came from the store, none was computed again
+        if method == "cmaes":  # the driver replays stored generations (run_search)
+            reused = f"resuming: {result.config.steps} batches reused"
+        else:  # scipy asks again, and each evaluation is answered from the store
+            reused = f"resuming: {result.stats['batch_evaluations']} evaluations reused"
+        assert any(reused in note for note in notes), notes
 
 
 # ---------------------------------------------------------------------------- the CLI

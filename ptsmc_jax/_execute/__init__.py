@@ -10,7 +10,12 @@ from ._backend import (
     check_devices as check_devices,
     make_backend as make_backend,
 )
-from ._encode import decode_float as decode_float, dumps as dumps, to_json as to_json
+from ._encode import (
+    decode_float as decode_float,
+    dumps as dumps,
+    from_json as from_json,
+    to_json as to_json,
+)
 from ._map import Execution as Execution, chunk_bounds as chunk_bounds, execute as execute
 from ._progress import (
     AbstractProgress as AbstractProgress,
@@ -24,6 +29,7 @@ from ._store import (
     atomic_write as atomic_write,
     fingerprint as fingerprint,
     read_arrays as read_arrays,
+    read_json as read_json,
     system_fingerprint as system_fingerprint,
     write_arrays as write_arrays,
     write_json as write_json,

@@ -49,3 +49,15 @@ def decode_float(value: Any) -> float | None:
             raise ValueError(f"{value!r} is not a number written by the toolkit")
         return _NON_FINITE[value]
     return float(value)
+
+
+def from_json(value: Any) -> Any:
+    """Inverse of `to_json` for numbers: every ``"inf"``/``"-inf"``/``"nan"`` string in nested
+    dicts and lists becomes its float (other strings stay)."""
+    if isinstance(value, dict):
+        return {key: from_json(item) for key, item in value.items()}
+    if isinstance(value, list):
+        return [from_json(item) for item in value]
+    if isinstance(value, str) and value in _NON_FINITE:
+        return _NON_FINITE[value]
+    return value

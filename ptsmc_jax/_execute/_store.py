@@ -22,7 +22,7 @@ from typing import Any
 import jax
 import numpy as np
 
-from ._encode import dumps, to_json
+from ._encode import dumps, from_json, to_json
 from ._progress import AbstractProgress, NoProgress
 
 #: What reading a damaged ``.npz`` may raise (a truncated zip, a bad CRC, a wrong header).
@@ -65,6 +65,12 @@ def write_text(path: Path, text: str) -> None:
 def write_json(path: Path, value: Any) -> None:
     """`atomic_write` of ``value`` as JSON through the one encoder (`to_json`)."""
     write_text(path, dumps(value))
+
+
+def read_json(path: Path) -> Any:
+    """A JSON file `write_json` wrote, its ``"inf"``, ``"-inf"`` and ``"nan"`` strings read back
+    as floats (`decode_float`): the inverse of `write_json` for the data the toolkit writes."""
+    return from_json(json.loads(Path(path).read_text()))
 
 
 def write_arrays(path: Path, arrays: Mapping[str, np.ndarray]) -> None:
