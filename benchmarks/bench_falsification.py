@@ -284,7 +284,7 @@ def main(argv: list[str] | None = None) -> int:
 
     jax.config.update("jax_enable_x64", True)
     import ptsmc_jax as pt
-    from ptsmc_jax._sweep import predefined_bound
+    from ptsmc_jax._workflows._sweep import predefined_bound
 
     wall_start = time.perf_counter()
     system = pt.paper_example(args.controller, args.approximator)

@@ -52,13 +52,18 @@ def _setup(args):
     import jax.numpy as jnp
 
     import ptsmc_jax as pj
-    from ptsmc_jax._params import (
+    from ptsmc_jax._loop._params import (
         get_parameters,
         resolve_lower_bounds,
         resolve_parameters,
         to_unconstrained,
     )
-    from ptsmc_jax._tune import _RolloutSpec, checkpoint_block, sample_initial_states, step_count
+    from ptsmc_jax._workflows._tune import (
+        _RolloutSpec,
+        checkpoint_block,
+        sample_initial_states,
+        step_count,
+    )
 
     system = pj.paper_example(args.controller)
     names = resolve_parameters(system, None)
@@ -121,7 +126,7 @@ def _measure(args) -> dict:
     import equinox as eqx
     import jax
 
-    from ptsmc_jax._tune import _loss_and_gradient, _loss_value
+    from ptsmc_jax._workflows._tune import _loss_and_gradient, _loss_value
 
     system, u0, states, spec, epsilon, smoothing, _ = _setup(args)
     baseline = _rss_mib()
@@ -177,8 +182,8 @@ def _interleaved(args) -> dict:
 
     import ptsmc_jax as pt
     from ptsmc_jax._execute import Workers
-    from ptsmc_jax._sweep import RolloutOptions, SweepEvaluation
-    from ptsmc_jax._tune import _loss_and_gradient, _loss_value, _per_state
+    from ptsmc_jax._workflows._sweep import RolloutOptions, SweepEvaluation
+    from ptsmc_jax._workflows._tune import _loss_and_gradient, _loss_value, _per_state
 
     system, u0, states, spec, epsilon, smoothing, _ = _setup(args)
     calls = {}
@@ -298,7 +303,7 @@ def agreement(args) -> dict:
     import jax.numpy as jnp
     import numpy as np
 
-    from ptsmc_jax._tune import _loss_and_gradient, _loss_value
+    from ptsmc_jax._workflows._tune import _loss_and_gradient, _loss_value
 
     system, u0, states, spec, _, smoothing, _ = _setup(args)
     rows = []

@@ -14,7 +14,7 @@ jax.config.update("jax_enable_x64", True)
 import jax.numpy as jnp  # noqa: E402
 
 import ptsmc_jax as pt  # noqa: E402
-from ptsmc_jax._simulate import _simulate  # noqa: E402
+from ptsmc_jax._loop._simulate import _simulate  # noqa: E402
 
 
 def main() -> None:

@@ -12,56 +12,6 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
-    from ._adaptation import (
-        GradientAdaptation as GradientAdaptation,
-        enn_adaptation as enn_adaptation,
-        mlp_adaptation as mlp_adaptation,
-        rbf_adaptation as rbf_adaptation,
-    )
-    from ._approximator import (
-        AbstractApproximator as AbstractApproximator,
-        EmotionalNN as EmotionalNN,
-        ExactModel as ExactModel,
-        MLPApproximator as MLPApproximator,
-        RBFNetwork as RBFNetwork,
-        ZeroApproximator as ZeroApproximator,
-        gaussian_basis as gaussian_basis,
-    )
-    from ._closed_loop import (
-        ClosedLoop as ClosedLoop,
-        ClosedLoopState as ClosedLoopState,
-        Held as Held,
-        Observation as Observation,
-    )
-    from ._constraints import (
-        ABOVE_ONE as ABOVE_ONE,
-        POSITIVE as POSITIVE,
-        UNIT_INTERVAL as UNIT_INTERVAL,
-        Constraint as Constraint,
-        ParameterInfo as ParameterInfo,
-        above as above,
-        parameter as parameter,
-    )
-    from ._controller import (
-        AbstractController as AbstractController,
-        ControlOutput as ControlOutput,
-        SlidingModeController as SlidingModeController,
-        TerminalSlidingModeController as TerminalSlidingModeController,
-        finite_time_smc as finite_time_smc,
-        fixed_time_smc as fixed_time_smc,
-        linear_smc as linear_smc,
-        ptntsmc as ptntsmc,
-    )
-    from ._disturbance import (
-        AbstractDisturbance as AbstractDisturbance,
-        BandLimitedNoise as BandLimitedNoise,
-        DisturbanceSum as DisturbanceSum,
-        NoDisturbance as NoDisturbance,
-        RandomPiecewiseConstant as RandomPiecewiseConstant,
-        SinusoidalDisturbance as SinusoidalDisturbance,
-        StepDisturbance as StepDisturbance,
-        parse_disturbance as parse_disturbance,
-    )
     from ._execute import (
         AbstractProgress as AbstractProgress,
         CallbackProgress as CallbackProgress,
@@ -70,31 +20,24 @@ if TYPE_CHECKING:
         TextProgress as TextProgress,
         Workers as Workers,
     )
-    from ._friction import (
-        AbstractFriction as AbstractFriction,
-        NoFriction as NoFriction,
-        SmoothStribeckFriction as SmoothStribeckFriction,
-        StribeckFriction as StribeckFriction,
+    from ._loop._closed_loop import (
+        ClosedLoop as ClosedLoop,
+        ClosedLoopState as ClosedLoopState,
+        Held as Held,
+        Observation as Observation,
     )
-    from ._functions import (
-        AbstractSwitching as AbstractSwitching,
-        HardSign as HardSign,
-        SmoothSign as SmoothSign,
-        abs_power as abs_power,
-        saturated_singular_product as saturated_singular_product,
-        saturation as saturation,
-        signed_power as signed_power,
-    )
-    from ._implementation import Actuator as Actuator, SampledData as SampledData
-    from ._integrate import (
+    from ._loop._integrate import (
         Metrics as Metrics,
         Rollout as Rollout,
         RolloutResult as RolloutResult,
         integrate as integrate,
     )
-    from ._metrics import metrics_from_signals as metrics_from_signals
-    from ._paper import PAPER_INITIAL_STATE as PAPER_INITIAL_STATE, paper_example as paper_example
-    from ._params import (
+    from ._loop._metrics import metrics_from_signals as metrics_from_signals
+    from ._loop._paper import (
+        PAPER_INITIAL_STATE as PAPER_INITIAL_STATE,
+        paper_example as paper_example,
+    )
+    from ._loop._params import (
         declared_parameters as declared_parameters,
         get_parameters as get_parameters,
         load_parameters as load_parameters,
@@ -104,38 +47,105 @@ if TYPE_CHECKING:
         switching_gain_name as switching_gain_name,
         with_parameters as with_parameters,
     )
-    from ._plant import (
+    from ._loop._simulate import Response as Response, simulate as simulate
+    from ._physics._adaptation import (
+        GradientAdaptation as GradientAdaptation,
+        enn_adaptation as enn_adaptation,
+        mlp_adaptation as mlp_adaptation,
+        rbf_adaptation as rbf_adaptation,
+    )
+    from ._physics._approximator import (
+        AbstractApproximator as AbstractApproximator,
+        EmotionalNN as EmotionalNN,
+        ExactModel as ExactModel,
+        MLPApproximator as MLPApproximator,
+        RBFNetwork as RBFNetwork,
+        ZeroApproximator as ZeroApproximator,
+        gaussian_basis as gaussian_basis,
+    )
+    from ._physics._constraints import (
+        ABOVE_ONE as ABOVE_ONE,
+        POSITIVE as POSITIVE,
+        UNIT_INTERVAL as UNIT_INTERVAL,
+        Constraint as Constraint,
+        ParameterInfo as ParameterInfo,
+        above as above,
+        parameter as parameter,
+    )
+    from ._physics._controller import (
+        AbstractController as AbstractController,
+        ControlOutput as ControlOutput,
+        SlidingModeController as SlidingModeController,
+        TerminalSlidingModeController as TerminalSlidingModeController,
+        finite_time_smc as finite_time_smc,
+        fixed_time_smc as fixed_time_smc,
+        linear_smc as linear_smc,
+        ptntsmc as ptntsmc,
+    )
+    from ._physics._disturbance import (
+        AbstractDisturbance as AbstractDisturbance,
+        BandLimitedNoise as BandLimitedNoise,
+        DisturbanceSum as DisturbanceSum,
+        NoDisturbance as NoDisturbance,
+        RandomPiecewiseConstant as RandomPiecewiseConstant,
+        SinusoidalDisturbance as SinusoidalDisturbance,
+        StepDisturbance as StepDisturbance,
+        parse_disturbance as parse_disturbance,
+    )
+    from ._physics._friction import (
+        AbstractFriction as AbstractFriction,
+        NoFriction as NoFriction,
+        SmoothStribeckFriction as SmoothStribeckFriction,
+        StribeckFriction as StribeckFriction,
+    )
+    from ._physics._functions import (
+        AbstractSwitching as AbstractSwitching,
+        HardSign as HardSign,
+        SmoothSign as SmoothSign,
+        abs_power as abs_power,
+        saturated_singular_product as saturated_singular_product,
+        saturation as saturation,
+        signed_power as signed_power,
+    )
+    from ._physics._implementation import Actuator as Actuator, SampledData as SampledData
+    from ._physics._plant import (
         AbstractPlant as AbstractPlant,
         FunctionPlant as FunctionPlant,
         SingleJointArm as SingleJointArm,
     )
-    from ._predefined_time import (
+    from ._physics._predefined_time import (
         predefined_time_gain as predefined_time_gain,
         predefined_time_law as predefined_time_law,
         predefined_time_law_slope as predefined_time_law_slope,
         predefined_time_settling_time as predefined_time_settling_time,
     )
-    from ._reaching import (
+    from ._physics._reaching import (
         AbstractReachingLaw as AbstractReachingLaw,
         ConstantRateReachingLaw as ConstantRateReachingLaw,
         FixedTimeReachingLaw as FixedTimeReachingLaw,
         PredefinedTimeReachingLaw as PredefinedTimeReachingLaw,
     )
-    from ._reference import (
+    from ._physics._reference import (
         AbstractReference as AbstractReference,
         ConstantReference as ConstantReference,
         ReferenceSample as ReferenceSample,
         SinusoidalReference as SinusoidalReference,
     )
-    from ._risk import cvar_weights as cvar_weights, risk_value as risk_value
-    from ._samplers import (
+    from ._physics._surface import (
+        AbstractSurface as AbstractSurface,
+        FixedTimeSurface as FixedTimeSurface,
+        LinearSurface as LinearSurface,
+        PredefinedTimeSurface as PredefinedTimeSurface,
+        SurfaceRate as SurfaceRate,
+    )
+    from ._scenarios._samplers import (
         AbstractSampler as AbstractSampler,
         BoxSampler as BoxSampler,
         FixedState as FixedState,
         GridSampler as GridSampler,
         LogRadiusSampler as LogRadiusSampler,
     )
-    from ._scenario import (
+    from ._scenarios._scenario import (
         ParameterRange as ParameterRange,
         ParameterSampler as ParameterSampler,
         ScenarioSampler as ScenarioSampler,
@@ -144,29 +154,22 @@ if TYPE_CHECKING:
         set_leaves as set_leaves,
         with_nominal_model as with_nominal_model,
     )
-    from ._search import (
+    from ._search._methods import (
         CMAES as CMAES,
         AbstractSearch as AbstractSearch,
         GradientAscent as GradientAscent,
         Hybrid as Hybrid,
         RandomSearch as RandomSearch,
     )
-    from ._simulate import Response as Response, simulate as simulate
-    from ._surface import (
-        AbstractSurface as AbstractSurface,
-        FixedTimeSurface as FixedTimeSurface,
-        LinearSurface as LinearSurface,
-        PredefinedTimeSurface as PredefinedTimeSurface,
-        SurfaceRate as SurfaceRate,
-    )
-    from ._sweep import (
+    from ._workflows._risk import cvar_weights as cvar_weights, risk_value as risk_value
+    from ._workflows._sweep import (
         SweepResult as SweepResult,
         largest_settling_time_by_decade as largest_settling_time_by_decade,
         load_sweep as load_sweep,
         predefined_bound as predefined_bound,
         sweep as sweep,
     )
-    from ._tune import (
+    from ._workflows._tune import (
         AdversarialConfig as AdversarialConfig,
         LossTerms as LossTerms,
         TrajectoryEvaluation as TrajectoryEvaluation,
@@ -177,7 +180,7 @@ if TYPE_CHECKING:
         smooth_surrogate as smooth_surrogate,
         tune as tune,
     )
-    from ._worst_case import (
+    from ._workflows._worst_case import (
         SearchSpace as SearchSpace,
         WorstCaseResult as WorstCaseResult,
         worst_case as worst_case,

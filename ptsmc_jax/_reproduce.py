@@ -9,13 +9,13 @@ from typing import Any
 import jax
 import numpy as np
 
+from ._core._validation import check_bool, check_integer
 from ._execute import write_json
-from ._integrate import step_count
-from ._metrics import metrics_from_signals
-from ._paper import PAPER_INITIAL_STATE, paper_example
-from ._params import get_parameters, with_parameters
-from ._simulate import Response, simulate
-from ._validation import check_bool, check_integer
+from ._loop._integrate import step_count
+from ._loop._metrics import metrics_from_signals
+from ._loop._paper import PAPER_INITIAL_STATE, paper_example
+from ._loop._params import get_parameters, with_parameters
+from ._loop._simulate import Response, simulate
 
 #: What the paper reports for the settling of e (section IV, text under Fig. 2).
 PAPER_SETTLING_TIMES = {"ptntsmc": 0.2, "fixed_time": 0.42}

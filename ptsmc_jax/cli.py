@@ -19,19 +19,19 @@ from collections.abc import Sequence
 #: Sub-command -> (its module, the one-line help ``ptsmc --help`` lists).
 COMMANDS: dict[str, tuple[str, str]] = {
     "reproduce": (
-        "ptsmc_jax._cli_reproduce",
+        "ptsmc_jax._cli._reproduce",
         "reproduce the paper's example: six figures and summary.json",
     ),
     "sweep": (
-        "ptsmc_jax._cli_sweep",
+        "ptsmc_jax._cli._sweep",
         "settling time over many initial states (results.csv, meta.json, figures)",
     ),
     "tune": (
-        "ptsmc_jax._cli_tune",
+        "ptsmc_jax._cli._tune",
         "tune a controller's gains by gradient descent through the rollout",
     ),
     "worst-case": (
-        "ptsmc_jax._cli_worst_case",
+        "ptsmc_jax._cli._worst_case",
         "search a box of scenarios for the one that breaks the predefined-time bound",
     ),
 }
@@ -112,7 +112,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ValueError as error:
         message = str(error)
     except TypeError as error:
-        from ._validation import InputTypeError
+        from ._core._validation import InputTypeError
 
         if not isinstance(error, InputTypeError):  # a bug, not a bad input: keep the traceback
             raise

@@ -10,7 +10,8 @@ from pathlib import Path
 import pytest
 
 import ptsmc_jax as pj
-from ptsmc_jax import _cli_reproduce, cli
+from ptsmc_jax import cli
+from ptsmc_jax._cli import _reproduce as _cli_reproduce
 
 # The cheapest run of each sub-command that gets as far as writing --out.
 REPRODUCE = ["reproduce", "--t1", "0.01", "--dt", "1e-3"]
@@ -158,7 +159,7 @@ def test_help_does_not_start_jax(argv):
 
 
 def test_tune_help_defaults_are_tune_configs():
-    from ptsmc_jax._cli_tune import TUNE_DEFAULTS
+    from ptsmc_jax._cli._tune import TUNE_DEFAULTS
 
     config = pj.TuneConfig()
     for field, value in TUNE_DEFAULTS.items():
@@ -166,7 +167,7 @@ def test_tune_help_defaults_are_tune_configs():
 
 
 def test_adversarial_help_defaults_are_adversarial_configs():
-    from ptsmc_jax._cli_tune import ADVERSARIAL_DEFAULTS
+    from ptsmc_jax._cli._tune import ADVERSARIAL_DEFAULTS
 
     config = pj.AdversarialConfig()
     for field, value in ADVERSARIAL_DEFAULTS.items():

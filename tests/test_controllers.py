@@ -1,7 +1,7 @@
 """Every controller: jit, vmap over initial states, and a finite gradient of a rollout loss.
 
 After diffrax's one-test-over-every-solver pattern: the test is parametrised over
-``ptsmc_jax._paper.CONTROLLERS`` so a new controller is covered when it is registered.
+``ptsmc_jax._loop._paper.CONTROLLERS`` so a new controller is covered when it is registered.
 """
 
 import equinox as eqx
@@ -12,8 +12,8 @@ import pytest
 from helpers import tree_isfinite
 
 import ptsmc_jax as pj
-from ptsmc_jax._paper import CONTROLLERS
-from ptsmc_jax._params import get_parameters, parameter_names, with_parameters
+from ptsmc_jax._loop._paper import CONTROLLERS
+from ptsmc_jax._loop._params import get_parameters, parameter_names, with_parameters
 
 T1, DT = 0.5, 1e-3
 INITIAL_STATES = jnp.array([[0.5, 0.0], [-0.3, 1.0], [1.0, -2.0], [0.0, 0.0]])

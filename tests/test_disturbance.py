@@ -11,7 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from ptsmc_jax._disturbance import (
+from ptsmc_jax._physics._disturbance import (
     DISTURBANCES,
     AbstractDisturbance,
     BandLimitedNoise,

@@ -12,7 +12,7 @@ import pytest
 from helpers import tree_allclose, tree_isfinite
 
 import ptsmc_jax as pj
-from ptsmc_jax._paper import CONTROLLERS, default_controller
+from ptsmc_jax._loop._paper import CONTROLLERS, default_controller
 
 LAW = dict(T=0.5, alpha=1.0, beta=1.0)
 

@@ -14,7 +14,8 @@ import pytest
 from jaxtyping import Array, ArrayLike
 
 import ptsmc_jax as pj
-from ptsmc_jax._params import (
+from ptsmc_jax._core._validation import check_nonnegative, check_positive, real_array
+from ptsmc_jax._loop._params import (
     controller_name,
     parameter_constraint,
     resolve_lower_bounds,
@@ -22,7 +23,6 @@ from ptsmc_jax._params import (
     to_constrained,
     to_unconstrained,
 )
-from ptsmc_jax._validation import check_nonnegative, check_positive, real_array
 
 RATES = ("lambda1", "lambda2", "lambda3", "lambda4")
 

@@ -16,8 +16,13 @@ from helpers import SHORT_TUNE_CONFIG
 import ptsmc_jax as pj
 from ptsmc_jax import cli
 from ptsmc_jax._execute import CallbackProgress, read_arrays
-from ptsmc_jax._risk import cvar_weights, parse_risk, risk_value
-from ptsmc_jax._tune import TUNE_STATE_FILE, _combine_state_gradients, read_history, save_tuning
+from ptsmc_jax._workflows._risk import cvar_weights, parse_risk, risk_value
+from ptsmc_jax._workflows._tune import (
+    TUNE_STATE_FILE,
+    _combine_state_gradients,
+    read_history,
+    save_tuning,
+)
 
 CONFIG = dataclasses.replace(SHORT_TUNE_CONFIG, steps=6, heldout_size=8)
 #: Mass and length of the true arm within +-30 % (the controller's model stays nominal).
@@ -106,7 +111,7 @@ def test_scenario_tuning_lowers_the_heldout_scenario_loss(scenario_run):
 
 
 def test_heldout_scenarios_are_not_the_training_ones():
-    from ptsmc_jax._tune import _as_scenario_sampler, sample_scenarios
+    from ptsmc_jax._workflows._tune import _as_scenario_sampler, sample_scenarios
 
     system = pj.paper_example()
     sampler = _as_scenario_sampler(SCENARIOS, CONFIG)

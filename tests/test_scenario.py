@@ -14,7 +14,7 @@ import pytest
 
 import ptsmc_jax as pj
 from ptsmc_jax._execute import CallbackProgress, ChunkStore, decode_float, to_json
-from ptsmc_jax._scenario import check_leaf_name, leaf_paths, set_leaves
+from ptsmc_jax._scenarios._scenario import check_leaf_name, leaf_paths, set_leaves
 from ptsmc_jax.cli import main as cli_main
 
 T1, DT, N, SEED, CHUNK = 0.2, 1e-3, 12, 3, 5

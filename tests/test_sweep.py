@@ -19,10 +19,10 @@ import numpy as np
 import pytest
 
 import ptsmc_jax as pj
-from ptsmc_jax import _sweep
 from ptsmc_jax._execute import ChunkStore, to_json
-from ptsmc_jax._params import with_parameters
-from ptsmc_jax._samplers import make_sampler, uniform_samples
+from ptsmc_jax._loop._params import with_parameters
+from ptsmc_jax._scenarios._samplers import make_sampler, uniform_samples
+from ptsmc_jax._workflows import _sweep
 from ptsmc_jax.cli import main as cli_main
 
 T1, DT, N, SEED, CHUNK = 0.25, 1e-3, 24, 7, 10

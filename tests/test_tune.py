@@ -20,8 +20,8 @@ from helpers import SHORT_TUNE_CONFIG
 
 import ptsmc_jax as pj
 from ptsmc_jax import cli
-from ptsmc_jax._params import get_parameters, load_parameters, with_parameters
-from ptsmc_jax._tune import (
+from ptsmc_jax._loop._params import get_parameters, load_parameters, with_parameters
+from ptsmc_jax._workflows._tune import (
     _loss_and_gradient,
     _loss_value,
     _RolloutSpec,
@@ -384,7 +384,7 @@ def test_interrupted_tuning_resumes_to_the_uninterrupted_result(result, tmp_path
 )
 def test_cpus_restricts_the_process_affinity():
     code = (
-        "import os; from ptsmc_jax._cli_tune import restrict_cpus; restrict_cpus(1); "
+        "import os; from ptsmc_jax._cli._tune import restrict_cpus; restrict_cpus(1); "
         "print(len(os.sched_getaffinity(0)))"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)

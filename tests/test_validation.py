@@ -18,17 +18,17 @@ import numpy as np
 import pytest
 
 import ptsmc_jax as pj
-from ptsmc_jax._functions import switching_exponent
-from ptsmc_jax._params import (
+from ptsmc_jax._core._validation import warn_if_implicit_float32
+from ptsmc_jax._loop._params import (
     get_parameters,
     load_parameters,
     parameter_names,
     save_parameters,
     with_parameters,
 )
+from ptsmc_jax._physics._functions import switching_exponent
 from ptsmc_jax._reproduce import ReproduceConfig
-from ptsmc_jax._samplers import make_sampler
-from ptsmc_jax._validation import warn_if_implicit_float32
+from ptsmc_jax._scenarios._samplers import make_sampler
 
 LAW = dict(T=1.0, eta=0.2, alpha=1.0, beta=1.0)
 

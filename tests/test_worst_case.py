@@ -11,9 +11,9 @@ import pytest
 
 import ptsmc_jax as pj
 from ptsmc_jax import _search
-from ptsmc_jax._closed_loop import Observation
 from ptsmc_jax._execute import ChunkStore
-from ptsmc_jax._worst_case import SurrogateEvaluation
+from ptsmc_jax._loop._closed_loop import Observation
+from ptsmc_jax._workflows._worst_case import SurrogateEvaluation
 from ptsmc_jax.cli import main as cli_main
 
 LAW = dict(T=0.5, eta=0.2, alpha=1.0, beta=1.0)
@@ -113,9 +113,9 @@ def test_surrogate_gradient_matches_finite_differences():
         pj.BoxSampler(x1_range=(-1.0, 1.0), x2_range=(-1.0, 1.0)),
         pj.ParameterSampler((pj.ParameterRange("plant.mass", 1.0, 2.0),)),
     )
-    from ptsmc_jax._sweep import RolloutOptions
-    from ptsmc_jax._tune import smooth_surrogate
-    from ptsmc_jax._worst_case import SearchSpace
+    from ptsmc_jax._workflows._sweep import RolloutOptions
+    from ptsmc_jax._workflows._tune import smooth_surrogate
+    from ptsmc_jax._workflows._worst_case import SearchSpace
 
     options = RolloutOptions(0.0, 0.3, DT, pj_euler(), BAND, None, 1e8, 0.1)
     surrogate = SurrogateEvaluation.of(

@@ -22,7 +22,7 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec, SingleDeviceSharding
 from jaxtyping import Array, PyTree
 
-from .._validation import check_instance
+from .._core._validation import check_instance
 from ._workers import CpuWorkers, Stored, available_cpus, check_workers
 
 

@@ -15,7 +15,7 @@ from collections.abc import Callable
 import numpy as np
 from jaxtyping import PyTree
 
-from .._validation import check_integer
+from .._core._validation import check_integer
 from ._backend import AbstractBackend, AbstractEvaluation, Runner
 from ._progress import AbstractProgress, NoProgress
 from ._store import ChunkStore

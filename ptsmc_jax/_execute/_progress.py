@@ -96,7 +96,7 @@ class CallbackProgress(AbstractProgress):
         callback: Callable[[int, int], None],
         on_note: Callable[[str], None] | None = None,
     ):
-        from .._validation import check_callable
+        from .._core._validation import check_callable
 
         check_callable("callback", callback)
         if on_note is not None:

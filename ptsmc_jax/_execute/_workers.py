@@ -28,7 +28,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from .._validation import check_integer
+from .._core._validation import check_integer
 
 
 def available_cpus() -> list[int]:

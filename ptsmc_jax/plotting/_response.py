@@ -12,7 +12,7 @@ import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.lines import Line2D
 
-from .._simulate import Response
+from .._loop._simulate import Response
 
 
 def _axes(ax: Axes | None) -> Axes:

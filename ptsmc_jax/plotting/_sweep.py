@@ -16,8 +16,8 @@ from matplotlib.colors import LinearSegmentedColormap, to_rgb
 from matplotlib.container import BarContainer
 from matplotlib.lines import Line2D
 
-from .._predefined_time import predefined_time_settling_time
-from .._sweep import SweepResult
+from .._physics._predefined_time import predefined_time_settling_time
+from .._workflows._sweep import SweepResult
 
 #: Above this many drawn states `settling_time_plot` draws a density (hexagonal bins, log
 #: colour scale) instead of one marker per state, which would merge into an opaque blob.

@@ -7,7 +7,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.figure import Figure
 
-from .._simulate import Response
+from .._loop._simulate import Response
 from ._response import control_plot, error_plot, sliding_plot, tracking_plot
 
 

@@ -1,0 +1,1 @@
+"""The ``ptsmc`` sub-commands, one module each (imported lazily by ``ptsmc_jax.cli``)."""

@@ -1,0 +1,182 @@
+"""Command-line options of what a batch varies and of the true loop's implementation effects,
+shared by ``ptsmc sweep`` and ``ptsmc tune`` (docs/sweeps.md, "Scenarios").
+
+Nothing here imports JAX at parser-build time: ``--help`` answers at once.
+"""
+
+import argparse
+import math
+from typing import Any
+
+DESIGN_CHOICES = ("random", "sobol", "lhs", "grid")
+
+
+def add_scenario_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--disturbance``, ``--vary``, ``--design``, ``--x0`` and the implementation effects."""
+    parser.add_argument(
+        "--disturbance",
+        default="friction",
+        metavar="SPEC",
+        help="the true loop's disturbances, '+'-separated: friction (the arm's Stribeck "
+        "friction), sine, step, random, noise, each with NAME:key=value,... (e.g. "
+        "friction+sine:amplitude=10,frequency=2), or none (default: friction)",
+    )
+    parser.add_argument(
+        "--vary",
+        action="append",
+        default=[],
+        metavar="NAME=LOW:HIGH[:log]",
+        help="vary a leaf of the closed loop per scenario, named by its dotted path as "
+        "print(system) shows it (plant.mass, plant.friction.coulomb, reference.amplitude, "
+        "controller.reaching_law.K, disturbance.amplitude, ...); repeatable. Varying plant.* "
+        "changes the true plant only: the controller's model stays nominal",
+    )
+    parser.add_argument(
+        "--design",
+        choices=DESIGN_CHOICES,
+        default="random",
+        help="how --vary ranges are sampled: independent uniforms (random, the default), a "
+        "scrambled Sobol sequence, a Latin hypercube, or a grid (--grid-points per range)",
+    )
+    parser.add_argument(
+        "--grid-points",
+        type=int,
+        default=None,
+        metavar="P",
+        help="--design grid: values per varied range (N = repeats x P^ranges)",
+    )
+    parser.add_argument(
+        "--repeats",
+        type=int,
+        default=1,
+        metavar="R",
+        help="--design grid: scenarios per grid point, each with its own initial state (default 1)",
+    )
+    parser.add_argument(
+        "--x0",
+        default=None,
+        metavar="X1,X2",
+        help="start every scenario from this plant state (a pure parameter sweep)",
+    )
+    parser.add_argument(
+        "--actuator-limit",
+        type=float,
+        default=None,
+        metavar="UMAX",
+        help="saturate the applied input, |u| <= UMAX [N m] (default: none)",
+    )
+    parser.add_argument(
+        "--rate-limit",
+        type=float,
+        default=None,
+        metavar="R",
+        help="limit the input's rate, |du/dt| <= R [N m/s] (sampled-data: at --sample-period, "
+        "by default dt)",
+    )
+    parser.add_argument(
+        "--sample-period",
+        type=float,
+        default=None,
+        metavar="TS",
+        help="sampled-data control: compute the input every TS seconds (a multiple of --dt) "
+        "and hold it (default: continuous)",
+    )
+    parser.add_argument(
+        "--measurement-noise",
+        type=float,
+        default=None,
+        metavar="SIGMA",
+        help="sampled-data control on x + SIGMA n, n standard normal per state component and "
+        "sample, seeded per scenario (default: none)",
+    )
+
+
+def _positive(flag: str, value: float | None) -> None:
+    if value is not None and not (value > 0 and not math.isnan(value)):
+        raise ValueError(f"{flag} {value} is not allowed: it must be > 0")
+
+
+def check_scenario_arguments(args: argparse.Namespace) -> None:
+    """Raise ``ValueError`` (exit code 2) for scenario options that cannot be right."""
+    _positive("--actuator-limit", args.actuator_limit)
+    _positive("--rate-limit", args.rate_limit)
+    if args.sample_period is not None:
+        _positive("--sample-period", args.sample_period)
+        if not math.isfinite(args.sample_period):
+            raise ValueError(f"--sample-period {args.sample_period} is not allowed: give seconds")
+        ratio = args.sample_period / args.dt
+        if round(ratio) < 1 or not math.isclose(ratio, round(ratio), rel_tol=1e-9, abs_tol=1e-9):
+            raise ValueError(
+                f"--sample-period {args.sample_period} is not allowed: it must be a multiple of "
+                f"--dt {args.dt} (ratio {ratio:.6g})"
+            )
+    noise = args.measurement_noise
+    if noise is not None and not (noise >= 0 and math.isfinite(noise)):
+        raise ValueError(f"--measurement-noise {noise} is not allowed: it must be >= 0")
+    if args.design != "grid" and args.grid_points is not None:
+        raise ValueError("--grid-points is only allowed with --design grid")
+    if args.design == "grid" and args.grid_points is None:
+        raise ValueError("--design grid needs --grid-points P (values per varied range)")
+    if args.repeats < 1:
+        raise ValueError(f"--repeats {args.repeats} is not allowed: it must be >= 1")
+    if args.repeats != 1 and args.design != "grid":
+        raise ValueError("--repeats is only allowed with --design grid")
+    if args.design != "random" and not args.vary:
+        raise ValueError(f"--design {args.design} needs at least one --vary NAME=LOW:HIGH")
+
+
+def parse_x0(text: str) -> tuple[float, float]:
+    """``"0.5,0"`` -> ``(0.5, 0.0)``."""
+    parts = text.split(",")
+    try:
+        values = tuple(float(part) for part in parts)
+    except ValueError:
+        raise ValueError(f"--x0 {text!r} is not allowed: give two numbers X1,X2") from None
+    if len(values) != 2 or not all(math.isfinite(v) for v in values):
+        raise ValueError(f"--x0 {text!r} is not allowed: give two finite numbers X1,X2")
+    return values[0], values[1]
+
+
+def build_system(args: argparse.Namespace, controller: str, approximator: str) -> Any:
+    """The paper's closed loop with ``--disturbance`` and the implementation effects."""
+    import equinox as eqx
+
+    from .._loop._paper import paper_example
+    from .._physics._disturbance import parse_disturbance
+    from .._physics._implementation import Actuator, SampledData
+
+    friction, disturbance = parse_disturbance(args.disturbance)
+    system = paper_example(controller, approximator, friction=friction)
+    limit = math.inf if args.actuator_limit is None else args.actuator_limit
+    rate = math.inf if args.rate_limit is None else args.rate_limit
+    sampled = (
+        args.sample_period is not None
+        or args.measurement_noise is not None
+        or args.rate_limit is not None
+    )
+    sampling = None
+    if sampled:
+        period = args.dt if args.sample_period is None else args.sample_period
+        noise = 0.0 if args.measurement_noise is None else args.measurement_noise
+        sampling = SampledData(period=period, noise=noise, seed=0)
+    return eqx.tree_at(
+        lambda loop: (loop.disturbance, loop.actuator, loop.sampling),
+        system,
+        (disturbance, Actuator(limit=limit, rate_limit=rate), sampling),
+        is_leaf=lambda node: node is None,
+    )
+
+
+def build_parameter_sampler(args: argparse.Namespace) -> Any:
+    """The `ParameterSampler` of ``--vary`` and ``--design`` (``None`` without ``--vary``)."""
+    if not args.vary:
+        return None
+    from .._scenarios._scenario import ParameterSampler, parse_range
+
+    ranges = tuple(parse_range(text) for text in args.vary)
+    return ParameterSampler(
+        ranges,
+        design=args.design,
+        points=args.grid_points,
+        repeats=args.repeats,
+    )

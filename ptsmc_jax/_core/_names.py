@@ -1,0 +1,12 @@
+"""The names the command line offers (controllers, approximators, samplers), without JAX, so
+that ``ptsmc ... --help`` answers at once; the modules that build the objects import them
+from here."""
+
+CONTROLLERS: tuple[str, ...] = ("ptntsmc", "fixed_time", "finite_time", "linear")
+APPROXIMATORS: tuple[str, ...] = ("enn", "rbf", "exact", "none")
+#: The initial-state samplers' command-line names (`ptsmc_jax._scenarios._samplers.SAMPLERS`).
+SAMPLER_NAMES: tuple[str, ...] = ("box", "grid", "log-radius")
+#: The worst-case search methods (`ptsmc_jax._search._methods.METHODS`).
+SEARCH_METHODS: tuple[str, ...] = ("random", "sobol", "cmaes", "gradient", "hybrid")
+#: The tuners of ``ptsmc tune --method`` (`ptsmc_jax.TuneConfig.method`).
+TUNE_METHODS: tuple[str, ...] = ("gradient", "cmaes", "nelder-mead")

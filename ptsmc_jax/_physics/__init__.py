@@ -1,0 +1,1 @@
+"""Physics: plants, friction, switching and predefined-time functions, surfaces, reaching laws, controllers, approximators, adaptive laws, references, disturbances and the implementation's actuator and sampling."""

@@ -1,0 +1,1 @@
+"""Scenarios: initial-state samplers, leaf paths and parameter samplers."""

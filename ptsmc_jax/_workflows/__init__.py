@@ -1,0 +1,1 @@
+"""Workflows: sweep, tuning and the worst-case search."""
