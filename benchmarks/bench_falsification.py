@@ -191,10 +191,9 @@ def toolkit_search(system, space, args, method: str, seconds: float | None, budg
         budget=budget,
         seed=args.seed,
         batch_size=args.batch_size,
-        t1=args.t1,
-        dt=args.dt,
-        tolerance=args.band,
-        requirement_start=start,
+        options=pt.RolloutOptions(
+            t1=args.t1, dt=args.dt, tolerance=args.band, requirement_start=start
+        ),
         time_limit=seconds,
     )
     history = result.history
@@ -284,13 +283,12 @@ def main(argv: list[str] | None = None) -> int:
 
     jax.config.update("jax_enable_x64", True)
     import ptsmc_jax as pt
-    from ptsmc_jax._workflows._sweep import predefined_bound
 
     wall_start = time.perf_counter()
     system = pt.paper_example(args.controller, args.approximator)
     start = args.requirement_start
     if start is None:
-        start = predefined_bound(pt.paper_example("ptntsmc", args.approximator))
+        start = pt.predefined_bound(pt.paper_example("ptntsmc", args.approximator))
     assert start is not None
     space = pt.ScenarioSampler(pt.BoxSampler(x1_range=tuple(args.x1), x2_range=tuple(args.x2)))
     load = os.getloadavg()

@@ -29,8 +29,13 @@ import ptsmc_jax as pt
 config = json.loads(sys.argv[2])
 system = pt.paper_example("ptntsmc", "enn")
 sampler = pt.BoxSampler()
-kwargs = dict(n=config["n"], seed=0, t1=config["t1"], dt=config["dt"],
-              chunk_size=config["chunk"], progress=False, workers=config["workers"])
+kwargs = dict(n=config["n"], seed=0, chunk_size=config["chunk"], progress=False,
+              workers=config["workers"])
+rollout = dict(t1=config["t1"], dt=config["dt"])
+if hasattr(pt, "RolloutOptions"):  # (a checkout from before the options object: flat keywords)
+    kwargs["options"] = pt.RolloutOptions(**rollout)
+else:
+    kwargs.update(rollout)
 pt.sweep(system, sampler, **kwargs)  # compiles
 start = time.perf_counter()
 result = pt.sweep(system, sampler, **kwargs)

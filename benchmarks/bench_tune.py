@@ -175,14 +175,13 @@ def _interleaved(args) -> dict:
     processes pinned to one CPU each (`tune`'s ``workers``), the batch shared between them."""
     import contextlib
 
-    import diffrax
     import equinox as eqx
     import jax
     import jax.numpy as jnp
 
     import ptsmc_jax as pt
     from ptsmc_jax._execute import Workers
-    from ptsmc_jax._workflows._sweep import RolloutOptions, SweepEvaluation
+    from ptsmc_jax._workflows._sweep import SweepEvaluation
     from ptsmc_jax._workflows._tune import _loss_and_gradient, _loss_value, _per_state
 
     system, u0, states, spec, epsilon, smoothing, _ = _setup(args)
@@ -208,12 +207,13 @@ def _interleaved(args) -> dict:
     # The loss with the metrics at every step (`evaluate_gains`, what
     # `tune` reports for the held-out states).
     surrogate = pt.smooth_surrogate(system, epsilon, smoothing)
-    pt.evaluate_gains(surrogate, states, t1=args.t1, dt=args.dt)
+    horizon = pt.RolloutOptions(t1=args.t1, dt=args.dt)
+    pt.evaluate_gains(surrogate, states, options=horizon)
     calls["rollout with metrics"] = lambda: jax.block_until_ready(
-        pt.evaluate_gains(surrogate, states, t1=args.t1, dt=args.dt).loss
+        pt.evaluate_gains(surrogate, states, options=horizon).loss
     )
     # What `simulate` and `sweep` run: `ClosedLoop.rollout` with its metrics, vmapped.
-    options = RolloutOptions(0.0, args.t1, args.dt, diffrax.Euler(), 1e-2, None, 1e8)
+    options = pt.RolloutOptions(t1=args.t1, dt=args.dt)
     evaluation = SweepEvaluation(surrogate, options, "state", False)
     no_parameters: dict = {}
     sweep_rollout = jax.jit(

@@ -91,7 +91,10 @@ def main() -> None:
     # last one on the held-out states.
     def loss_of(values: dict[str, float], states) -> float:
         evaluation = pt.evaluate_gains(
-            pt.with_parameters(system, values), states, t1=base.t1, dt=base.dt, loss=base.loss
+            pt.with_parameters(system, values),
+            states,
+            options=pt.RolloutOptions(t1=base.t1, dt=base.dt),
+            loss=base.loss,
         )
         return float(np.mean(np.asarray(evaluation.loss)))
 

@@ -154,11 +154,10 @@ def evaluate(config: TuneGainsConfig, system: pt.ClosedLoop, sampler) -> dict[st
     drawn = sampler.sample(config.evaluation_seed, np.arange(count), count)
     evaluation = pt.evaluate_gains(
         system,
-        drawn.points,
-        t1=tune.evaluation_t1,
-        dt=tune.evaluation_dt,
+        drawn.initial_state,
+        options=pt.RolloutOptions(t1=tune.evaluation_t1, dt=tune.evaluation_dt),
         loss=tune.loss,
-        parameters=drawn.parameters,
+        parameters=drawn.leaves,
     )
     settling = np.asarray(evaluation.metrics.settling_time, dtype=float)
     heldout = {
@@ -181,9 +180,9 @@ def evaluate(config: TuneGainsConfig, system: pt.ClosedLoop, sampler) -> dict[st
         budget=config.search_budget,
         batch_size=config.search_batch,
         seed=config.search_seed,
-        t1=tune.evaluation_t1,
-        dt=tune.evaluation_dt,
-        tolerance=tune.loss.tolerance,
+        options=pt.RolloutOptions(
+            t1=tune.evaluation_t1, dt=tune.evaluation_dt, tolerance=tune.loss.tolerance
+        ),
     )
     return {
         "heldout_scenarios": heldout,
@@ -384,8 +383,7 @@ def beyond_the_bound(config: TuneGainsConfig, runs) -> list[dict[str, Any]]:
                 worst = record["worst_case"]
                 if not worst["settling_time"] > bound:
                     continue
-                scenario = dict(worst["scenario"])
-                x0 = np.asarray([scenario.pop("x1_0"), scenario.pop("x2_0")])
+                x0, scenario = pt.scenario_from_record(worst["scenario"], nominal.state_names)
                 row = {"controller": controller, "way": way, "seed": record["seed"]}
                 row["found"] = worst["settling_time"]
                 row["parameters"] = record["parameters"]

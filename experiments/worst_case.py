@@ -342,7 +342,8 @@ def seconds(value: float | None, horizon: float) -> str:
 
 def describe_scenario(scenario: dict[str, float]) -> str:
     """``x(0) = (1.2, 4.5); m = 1.3 kg, l = 0.23 m; 6.5 rad/s², 2.3 Hz, phase 5.6 rad``."""
-    text = f"x(0) = ({scenario['x1_0']:.3g} rad, {scenario['x2_0']:.3g} rad/s)"
+    x0, _ = pt.scenario_from_record(scenario, pt.SingleJointArm().state_names)
+    text = f"x(0) = ({x0[0]:.3g} rad, {x0[1]:.3g} rad/s)"
     if "plant.mass" in scenario:
         text += (
             f"; m = {scenario['plant.mass']:.3g} kg, l = {scenario['plant.length']:.3g} m; "
@@ -383,10 +384,9 @@ def search(
         budget=budget,
         batch_size=config.batch_size,
         seed=config.seed,
-        t1=config.t1,
-        dt=config.dt,
-        tolerance=config.tolerance,
-        requirement_start=start,
+        options=pt.RolloutOptions(
+            t1=config.t1, dt=config.dt, tolerance=config.tolerance, requirement_start=start
+        ),
         workers=config.workers,
     )
 
@@ -418,7 +418,7 @@ def summary(result: pt.WorstCaseResult, method: str, screened: int) -> dict[str,
 
 def scenario_leaves(scenario: dict[str, float]) -> dict[str, float]:
     """The leaf values of a scenario (without the initial state)."""
-    return {k: v for k, v in scenario.items() if k not in ("x1_0", "x2_0")}
+    return pt.scenario_from_record(scenario, pt.SingleJointArm().state_names)[1]
 
 
 def replay_systems(controller: str, scenario: dict[str, float]) -> dict[str, pt.ClosedLoop]:
@@ -460,7 +460,7 @@ def replay(
     config: WorstCaseConfig, controller: str, scenario: dict[str, float], start: float
 ) -> tuple[dict[str, Any], dict[str, pt.Response]]:
     """Every model at ``scenario`` (and the ENN at ``confirm_dt``), and the responses."""
-    x0 = (scenario["x1_0"], scenario["x2_0"])
+    x0, _ = pt.scenario_from_record(scenario, pt.SingleJointArm().state_names)
     runs: dict[str, Any] = {}
     responses: dict[str, pt.Response] = {}
     systems = replay_systems(controller, scenario)

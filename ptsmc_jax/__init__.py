@@ -26,6 +26,7 @@ if TYPE_CHECKING:
         Held as Held,
         Observation as Observation,
     )
+    from ._loop._describe import predefined_bound as predefined_bound
     from ._loop._integrate import (
         Metrics as Metrics,
         Rollout as Rollout,
@@ -33,6 +34,7 @@ if TYPE_CHECKING:
         integrate as integrate,
     )
     from ._loop._metrics import metrics_from_signals as metrics_from_signals
+    from ._loop._options import RolloutOptions as RolloutOptions
     from ._loop._paper import (
         PAPER_INITIAL_STATE as PAPER_INITIAL_STATE,
         paper_example as paper_example,
@@ -48,6 +50,7 @@ if TYPE_CHECKING:
         with_parameters as with_parameters,
     )
     from ._loop._simulate import Response as Response, simulate as simulate
+    from ._loop._smoothing import smooth_surrogate as smooth_surrogate
     from ._physics._adaptation import (
         GradientAdaptation as GradientAdaptation,
         enn_adaptation as enn_adaptation,
@@ -148,9 +151,13 @@ if TYPE_CHECKING:
     from ._scenarios._scenario import (
         ParameterRange as ParameterRange,
         ParameterSampler as ParameterSampler,
+        Scenario as Scenario,
         ScenarioSampler as ScenarioSampler,
+        apply_scenario as apply_scenario,
         leaf_paths as leaf_paths,
         parse_range as parse_range,
+        scenario_from_record as scenario_from_record,
+        scenario_record as scenario_record,
         set_leaves as set_leaves,
         with_nominal_model as with_nominal_model,
     )
@@ -166,7 +173,6 @@ if TYPE_CHECKING:
         SweepResult as SweepResult,
         largest_settling_time_by_decade as largest_settling_time_by_decade,
         load_sweep as load_sweep,
-        predefined_bound as predefined_bound,
         sweep as sweep,
     )
     from ._workflows._tune import (
@@ -177,7 +183,6 @@ if TYPE_CHECKING:
         TuneResult as TuneResult,
         TuningLoss as TuningLoss,
         evaluate_gains as evaluate_gains,
-        smooth_surrogate as smooth_surrogate,
         tune as tune,
     )
     from ._workflows._worst_case import (

@@ -7,8 +7,8 @@ from pathlib import Path
 from typing import Any
 
 import jax
-import numpy as np
 
+from . import plotting
 from ._core._validation import check_bool, check_integer
 from ._execute import write_json
 from ._loop._integrate import step_count
@@ -131,38 +131,8 @@ def summarise(runs: Mapping[str, tuple[Response, dict[str, float]]], config: Rep
 
 
 def write_figures(runs, summary, config: ReproduceConfig, out_dir: Path) -> list[Path]:
-    """Figures 1-6 of the paper as PNG files in ``out_dir``."""
-    import matplotlib.pyplot as plt
-
-    from . import plotting
-
-    paths = []
-
-    def save(fig, name):
-        path = out_dir / name
-        fig.savefig(path, dpi=130)
-        plt.close(fig)
-        paths.append(path)
-
-    for filename, draw, title in (
-        ("fig1_tracking.png", plotting.tracking_plot, "Fig. 1: position tracking"),
-        ("fig2_tracking_error.png", plotting.error_plot, "Fig. 2: tracking error"),
-        ("fig3_sliding_variable.png", plotting.sliding_plot, "Fig. 3: sliding variable"),
-    ):
-        fig, axes = plt.subplots(1, 2, figsize=(10, 3.8), layout="constrained")
-        for ax, zoom in zip(axes, (None, 1.0), strict=True):
-            for i, (name, (response, _)) in enumerate(runs.items()):
-                kwargs = {"reference": i == 0} if draw is plotting.tracking_plot else {}
-                draw(response, ax=ax, label=(LABELS.get(name) or name), **kwargs)
-            if zoom is not None:
-                ax.set_xlim(0, zoom)
-                ax.set_title("first second")
-            ax.grid(alpha=0.3)
-        axes[0].legend(fontsize=8)
-        fig.suptitle(title)
-        save(fig, filename)
-
-    fig, ax = plt.subplots(figsize=(7, 4), layout="constrained")
+    """Figures 1-6 of the paper as PNG files in ``out_dir`` (`plotting.save_paper_figures`),
+    with the measured convergence times of Fig. 4 in both bands of ``config``."""
     times = {
         (LABELS.get(name) or name): {
             f"reaching of s, band {config.tolerance:g}": float(response.metrics.reaching_time),
@@ -175,27 +145,13 @@ def write_figures(runs, summary, config: ReproduceConfig, out_dir: Path) -> list
     }
     bound = summary["predefined_bound"]
     gains = runs["ptntsmc"][1] if "ptntsmc" in runs else {"T2": bound / 2}
-    plotting.convergence_time_plot(times, bounds={"T2": gains["T2"], "T1 + T2": bound}, ax=ax)
-    ax.set_title("Fig. 4: measured convergence times against the predefined bounds")
-    ax.legend(fontsize=7, loc="upper left")
-    save(fig, "fig4_convergence_time.png")
-
-    if "ptntsmc" in runs:
-        response = runs["ptntsmc"][0]
-        approximator = response.approximator
-        for filename, field, title in (
-            ("fig5_ofc_weights.png", "orbitofrontal_weights", "Fig. 5: OFC weights W"),
-            ("fig6_amygdala_weights.png", "amygdala_weights", "Fig. 6: amygdala weights V"),
-        ):
-            weights = getattr(approximator, field, None)
-            if weights is None:
-                continue
-            fig, ax = plt.subplots(figsize=(6.4, 3.8), layout="constrained")
-            plotting.weights_plot(response.time, np.asarray(weights), ax=ax, lw=0.8)
-            ax.set(title=title + " (PT-NTSMC, every node)", ylabel=field.replace("_", " "))
-            ax.grid(alpha=0.3)
-            save(fig, filename)
-    return paths
+    return plotting.save_paper_figures(
+        {(LABELS.get(name) or name): response for name, (response, _) in runs.items()},
+        times,
+        bounds={"T2": gains["T2"], "T1 + T2": bound},
+        out_dir=out_dir,
+        weights=runs["ptntsmc"][0] if "ptntsmc" in runs else None,
+    )
 
 
 def reproduce(

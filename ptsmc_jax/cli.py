@@ -16,6 +16,8 @@ import sys
 import warnings
 from collections.abc import Sequence
 
+from ._cli._format import HelpFormatter as HelpFormatter
+
 #: Sub-command -> (its module, the one-line help ``ptsmc --help`` lists).
 COMMANDS: dict[str, tuple[str, str]] = {
     "reproduce": (
@@ -38,20 +40,6 @@ COMMANDS: dict[str, tuple[str, str]] = {
 
 #: The sub-command modules, in the order of ``ptsmc --help``.
 COMMAND_MODULES: list[str] = [module for module, _ in COMMANDS.values()]
-
-
-class HelpFormatter(argparse.HelpFormatter):
-    """Every option's help ends with its default, once: ``(default: X)`` is added unless the
-    help already names a default or the option has none (``None``, flags)."""
-
-    def _get_help_string(self, action: argparse.Action) -> str:
-        text = action.help or ""
-        none = action.default is None or action.default is False
-        if "default" in text or none or action.default == argparse.SUPPRESS:
-            return text
-        if action.option_strings and action.nargs != 0:
-            return f"{text} (default: %(default)s)"
-        return text
 
 
 def build_parser(command: str | None = None) -> argparse.ArgumentParser:

@@ -3,7 +3,7 @@
 import argparse
 import json
 
-from ..cli import HelpFormatter
+from ._format import HelpFormatter
 
 
 def register(subparsers) -> None:
@@ -75,10 +75,8 @@ def _replay(args: argparse.Namespace) -> int:
     """``ptsmc reproduce --scenario DIR/worst.json``."""
     from pathlib import Path
 
-    import matplotlib.pyplot as plt
-
     from .._execute import write_json
-    from ..plotting import worst_trajectory_figure
+    from ..plotting import save_figure, worst_trajectory_figure
     from ._worst_case import replay
 
     report = json.loads(Path(args.scenario).read_text()) if Path(args.scenario).is_file() else {}
@@ -93,8 +91,7 @@ def _replay(args: argparse.Namespace) -> int:
         band=tolerance,
         title=f"replay of {args.scenario}",
     )
-    figure.savefig(out / "worst_trajectory.png", dpi=130)
-    plt.close(figure)
+    save_figure(figure, out / "worst_trajectory.png")
     write_json(out / "replay.json", {"scenario": report.get("scenario"), "metrics": metrics})
     print(
         json.dumps(

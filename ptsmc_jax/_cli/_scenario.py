@@ -125,16 +125,87 @@ def check_scenario_arguments(args: argparse.Namespace) -> None:
         raise ValueError(f"--design {args.design} needs at least one --vary NAME=LOW:HIGH")
 
 
-def parse_x0(text: str) -> tuple[float, float]:
-    """``"0.5,0"`` -> ``(0.5, 0.0)``."""
+def parse_x0(text: str) -> tuple[float, ...]:
+    """``"0.5,0"`` -> ``(0.5, 0.0)``: one number per state component (`check_x0`)."""
     parts = text.split(",")
     try:
         values = tuple(float(part) for part in parts)
     except ValueError:
-        raise ValueError(f"--x0 {text!r} is not allowed: give two numbers X1,X2") from None
-    if len(values) != 2 or not all(math.isfinite(v) for v in values):
-        raise ValueError(f"--x0 {text!r} is not allowed: give two finite numbers X1,X2")
-    return values[0], values[1]
+        raise ValueError(
+            f"--x0 {text!r} is not allowed: give numbers X1,X2,... (one per state component)"
+        ) from None
+    if not all(math.isfinite(v) for v in values):
+        raise ValueError(f"--x0 {text!r} is not allowed: give finite numbers X1,X2,...")
+    return values
+
+
+def check_x0(text: str, state_names: tuple[str, ...]) -> tuple[float, ...]:
+    """`parse_x0` of ``text``, with one number per component of the plant's state."""
+    values = parse_x0(text)
+    if len(values) != len(state_names):
+        raise ValueError(
+            f"--x0 {text!r} is not allowed: give {len(state_names)} numbers, one per state "
+            f"component {','.join(state_names)}"
+        )
+    return values
+
+
+#: The single joint's default box of initial states (`BoxSampler`'s default), what a
+#: component that ``--x0-range`` does not name keeps.
+SINGLE_JOINT_BOX: dict[str, tuple[float, float]] = {"x1": (-1.5, 1.5), "x2": (-3.0, 3.0)}
+
+
+def add_x0_range_argument(parser: argparse.ArgumentParser) -> None:
+    """``--x0-range NAME=LOW:HIGH`` (repeatable): the box of initial states, by the plant's
+    state names."""
+    parser.add_argument(
+        "--x0-range",
+        action="append",
+        default=None,
+        metavar="NAME=LOW:HIGH",
+        help="box: the range of one state component, by its name (x1, x2 for the single "
+        "joint; repeat for each; --x1-range and --x2-range are the single joint's spellings)",
+    )
+
+
+def parse_x0_ranges(items: list[str] | None) -> dict[str, tuple[float, float]] | None:
+    """``["x1=-2:2", "x2=-3:3"]`` -> ``{"x1": (-2.0, 2.0), "x2": (-3.0, 3.0)}``."""
+    if not items:
+        return None
+    ranges: dict[str, tuple[float, float]] = {}
+    for text in items:
+        name, _, spec = text.partition("=")
+        parts = spec.split(":")
+        try:
+            low, high = (float(part) for part in parts)
+        except ValueError:
+            raise ValueError(
+                f"--x0-range {text!r} is not allowed: write NAME=LOW:HIGH, e.g. x1=-1.5:1.5"
+            ) from None
+        name = name.strip()
+        if not name.isidentifier():
+            raise ValueError(f"--x0-range {text!r} is not allowed: NAME must name a component")
+        if name in ranges:
+            raise ValueError(f"--x0-range {text!r} is not allowed: {name} is given twice")
+        ranges[name] = (low, high)
+    return ranges
+
+
+def box_ranges(
+    ranges: dict[str, tuple[float, float]], state_names: tuple[str, ...], defaults: dict
+) -> dict[str, tuple[float, float]]:
+    """``--x0-range``'s ranges in the plant's order; a component without one takes its
+    ``defaults`` entry (the single joint's default box), or is named as missing."""
+    unknown = [name for name in ranges if name not in state_names]
+    if unknown:
+        raise ValueError(
+            f"--x0-range {', '.join(unknown)} is not allowed: the plant's state components "
+            f"are {', '.join(state_names)}"
+        )
+    missing = [name for name in state_names if name not in ranges and name not in defaults]
+    if missing:
+        raise ValueError(f"--x0-range gives no range for {', '.join(missing)}")
+    return {name: ranges.get(name, defaults.get(name)) for name in state_names}  # pyright: ignore
 
 
 def build_system(args: argparse.Namespace, controller: str, approximator: str) -> Any:

@@ -7,13 +7,18 @@ import sys
 from pathlib import Path
 
 from .._core._names import APPROXIMATORS, CONTROLLERS, SAMPLER_NAMES
-from ..cli import HelpFormatter
+from ._format import HelpFormatter
 from ._scenario import (
+    SINGLE_JOINT_BOX,
     add_scenario_arguments,
+    add_x0_range_argument,
+    box_ranges,
     build_parameter_sampler,
     build_system,
     check_scenario_arguments,
+    check_x0,
     parse_x0,
+    parse_x0_ranges,
 )
 
 
@@ -43,6 +48,7 @@ def register(subparsers) -> None:
     parser.add_argument(
         "--x2-range", type=float, nargs=2, metavar=("A", "B"), help="box/grid: x2(0) range"
     )
+    add_x0_range_argument(parser)
     parser.add_argument("--radius-min", type=float, metavar="R", help="log-radius: min |e(0)|")
     parser.add_argument("--radius-max", type=float, metavar="R", help="log-radius: max |e(0)|")
     parser.add_argument("--params", metavar="FILE", help="params.json overriding the gains")
@@ -98,6 +104,7 @@ def _check_arguments(args: argparse.Namespace) -> None:
                 ("--sampler", args.sampler),
                 ("--x1-range", args.x1_range),
                 ("--x2-range", args.x2_range),
+                ("--x0-range", args.x0_range),
                 ("--radius-min", args.radius_min),
                 ("--radius-max", args.radius_max),
             )
@@ -130,7 +137,9 @@ def _check_arguments(args: argparse.Namespace) -> None:
 def run(args: argparse.Namespace) -> int:
     """Run ``ptsmc sweep``."""
     _check_arguments(args)
-    x0 = None if args.x0 is None else parse_x0(args.x0)
+    if args.x0 is not None:
+        parse_x0(args.x0)
+    ranges = parse_x0_ranges(args.x0_range)
     import jax
 
     jax.config.update("jax_enable_x64", not args.float32)
@@ -138,13 +147,15 @@ def run(args: argparse.Namespace) -> int:
     from .._scenarios._samplers import FixedState, make_sampler
     from .._scenarios._scenario import ScenarioSampler
 
+    state_names = build_system(args, args.controller, args.approximator).state_names
     initial = (
-        FixedState(x0)
-        if x0 is not None
+        FixedState(check_x0(args.x0, state_names))
+        if args.x0 is not None
         else make_sampler(
             args.sampler or "box",
             x1_range=args.x1_range,
             x2_range=args.x2_range,
+            ranges=None if ranges is None else box_ranges(ranges, state_names, SINGLE_JOINT_BOX),
             radius_min=args.radius_min,
             radius_max=args.radius_max,
         )
@@ -160,6 +171,7 @@ def run(args: argparse.Namespace) -> int:
                 f"--controller {args.controller}"
             )
 
+    from .._loop._options import RolloutOptions
     from .._loop._params import with_parameters
     from .._workflows._sweep import sweep
 
@@ -181,10 +193,12 @@ def run(args: argparse.Namespace) -> int:
             sampler,
             n=args.n,
             seed=args.seed,
-            t1=args.t1,
-            dt=args.dt,
-            tolerance=args.tolerance,
-            sliding_tolerance=args.sliding_tolerance,
+            options=RolloutOptions(
+                t1=args.t1,
+                dt=args.dt,
+                tolerance=args.tolerance,
+                sliding_tolerance=args.sliding_tolerance,
+            ),
             dtype="float32" if args.float32 else "float64",
             chunk_size=args.chunk,
             out=args.out,

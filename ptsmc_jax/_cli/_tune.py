@@ -8,13 +8,13 @@ import sys
 from pathlib import Path
 
 from .._core._names import APPROXIMATORS, CONTROLLERS, SEARCH_METHODS, TUNE_METHODS
-from ..cli import HelpFormatter
+from ._format import HelpFormatter
 from ._scenario import (
     add_scenario_arguments,
     build_parameter_sampler,
     build_system,
     check_scenario_arguments,
-    parse_x0,
+    check_x0,
 )
 
 
@@ -378,7 +378,7 @@ def run(args: argparse.Namespace) -> int:
     args.dt = config.dt  # what --sample-period must be a multiple of
     check_scenario_arguments(args)
     system = build_system(args, args.controller, args.approximator)
-    scenarios = build_scenarios(args, config)
+    scenarios = build_scenarios(args, config, system.state_names)
     if args.params is not None:
         named, values = load_parameters(args.params)
         if named is not None and named != args.controller:
@@ -407,16 +407,20 @@ def run(args: argparse.Namespace) -> int:
         return 130
 
 
-def build_scenarios(args: argparse.Namespace, config) -> object | None:
+def build_scenarios(
+    args: argparse.Namespace, config, state_names: tuple[str, ...]
+) -> object | None:
     """The `ScenarioSampler` of ``--vary`` and ``--x0`` (initial states uniform in the
-    configuration's box unless ``--x0``); ``None`` without either (the nominal batch)."""
+    configuration's box over the plant's ``state_names`` unless ``--x0``); ``None`` without
+    either (the nominal batch)."""
     parameters = build_parameter_sampler(args)
     if parameters is None and args.x0 is None:
         return None
     from .._scenarios._samplers import FixedState
     from .._scenarios._scenario import ScenarioSampler
 
-    initial = FixedState(parse_x0(args.x0)) if args.x0 is not None else config.box_sampler()
+    box = config.box_sampler(state_names)
+    initial = FixedState(check_x0(args.x0, state_names)) if args.x0 is not None else box
     return ScenarioSampler(initial, parameters)
 
 
@@ -435,17 +439,14 @@ def _tune_and_report(args, system, config, scenarios, progress, notes, out: Path
     )
     paths = save_tuning(out, result)
 
-    import matplotlib.pyplot as plt
-
-    from ..plotting import tuning_history_figure
+    from ..plotting import save_figure, tuning_history_figure
 
     figure = tuning_history_figure(
         result.history,
         title=f"ptsmc tune --controller {args.controller} --method {config.method}",
         initial=result.initial_parameters,
     )
-    figure.savefig(out / "loss_curve.png", dpi=130)
-    plt.close(figure)
+    save_figure(figure, out / "loss_curve.png")
 
     before, after = result.evaluation["before"], result.evaluation["after"]
     print(

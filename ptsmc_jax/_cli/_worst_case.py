@@ -8,13 +8,17 @@ import sys
 from pathlib import Path
 
 from .._core._names import APPROXIMATORS, CONTROLLERS, SEARCH_METHODS
-from ..cli import HelpFormatter
+from ._format import HelpFormatter
 from ._scenario import (
+    SINGLE_JOINT_BOX,
     add_scenario_arguments,
+    add_x0_range_argument,
+    box_ranges,
     build_parameter_sampler,
     build_system,
     check_scenario_arguments,
-    parse_x0,
+    check_x0,
+    parse_x0_ranges,
 )
 
 OBJECTIVE_NAMES = ("robustness", "settling_time", "reaching_time", "ise", "peak_u", "chattering")
@@ -44,18 +48,19 @@ def register(subparsers) -> None:
         "--x1-range",
         type=float,
         nargs=2,
-        default=(-1.5, 1.5),
+        default=None,
         metavar=("A", "B"),
-        help="x1(0) range [rad]",
+        help="x1(0) range [rad] (default: -1.5 1.5)",
     )
     parser.add_argument(
         "--x2-range",
         type=float,
         nargs=2,
-        default=(-3.0, 3.0),
+        default=None,
         metavar=("A", "B"),
-        help="x2(0) range [rad/s]",
+        help="x2(0) range [rad/s] (default: -3 3)",
     )
+    add_x0_range_argument(parser)
     parser.add_argument("--objective", default="robustness", help=f"one of {OBJECTIVE_NAMES}")
     parser.add_argument(
         "--method", default="hybrid", help=f"one or several (comma-separated) of {METHOD_NAMES}"
@@ -110,9 +115,21 @@ def _check(args: argparse.Namespace) -> list[str]:
         raise ValueError(f"--batch {args.batch} is not allowed: it must be >= 1")
     if args.seed < 0:
         raise ValueError(f"--seed {args.seed} is not allowed: it must be >= 0")
-    for flag, (low, high) in (("--x1-range", args.x1_range), ("--x2-range", args.x2_range)):
+    if args.x0_range is not None and (args.x1_range is not None or args.x2_range is not None):
+        raise ValueError(
+            "--x0-range cannot be used with --x1-range or --x2-range (they are the single "
+            "joint's spellings of --x0-range x1=LOW:HIGH and x2=LOW:HIGH)"
+        )
+    ranges = parse_x0_ranges(args.x0_range) or {}
+    if args.x1_range is not None:
+        ranges["x1"] = tuple(args.x1_range)
+    if args.x2_range is not None:
+        ranges["x2"] = tuple(args.x2_range)
+    for name, (low, high) in ranges.items():
+        flag = f"--{name}-range" if args.x0_range is None else f"--x0-range {name}="
         if not (math.isfinite(low) and math.isfinite(high) and low <= high):
             raise ValueError(f"{flag} {low} {high} is not allowed: the box is empty (need A <= B)")
+    args.box = ranges
     for name in ("t1", "dt", "tolerance", "time_limit"):
         value = getattr(args, name)
         if value is not None and not (math.isfinite(value) and value > 0):
@@ -127,18 +144,20 @@ def run(args: argparse.Namespace) -> int:
     import jax
 
     jax.config.update("jax_enable_x64", not args.float32)
+    from .._loop._options import RolloutOptions
     from .._loop._params import load_parameters, with_parameters
     from .._scenarios._samplers import BoxSampler, FixedState
     from .._scenarios._scenario import ScenarioSampler
     from .._workflows._worst_case import worst_case
 
+    system = build_system(args, args.controller, args.approximator)
+    names = system.state_names
     initial = (
-        FixedState(parse_x0(args.x0))
+        FixedState(check_x0(args.x0, names))
         if args.x0 is not None
-        else BoxSampler(x1_range=tuple(args.x1_range), x2_range=tuple(args.x2_range))  # pyright: ignore
+        else BoxSampler(ranges=box_ranges(args.box, names, SINGLE_JOINT_BOX))
     )
     space = ScenarioSampler(initial, build_parameter_sampler(args))
-    system = build_system(args, args.controller, args.approximator)
     if args.params is not None:
         _, values = load_parameters(args.params)
         system = with_parameters(system, values)
@@ -160,10 +179,12 @@ def run(args: argparse.Namespace) -> int:
                 budget=args.budget,
                 seed=args.seed,
                 batch_size=args.batch,
-                t1=args.t1,
-                dt=args.dt,
-                tolerance=args.tolerance,
-                requirement_start=args.requirement_start,
+                options=RolloutOptions(
+                    t1=args.t1,
+                    dt=args.dt,
+                    tolerance=args.tolerance,
+                    requirement_start=args.requirement_start,
+                ),
                 time_limit=args.time_limit,
                 out=folder,
                 workers=args.workers,
@@ -235,9 +256,7 @@ _REPLAYED = (
 
 
 def _figures(out: Path, results: dict, best, args: argparse.Namespace) -> None:
-    import matplotlib.pyplot as plt
-
-    from ..plotting import convergence_figure, worst_trajectory_figure
+    from ..plotting import convergence_figure, save_figure, worst_trajectory_figure
 
     threshold = 0.0 if best.objective == "robustness" else best.bound
     figure = convergence_figure(
@@ -246,8 +265,7 @@ def _figures(out: Path, results: dict, best, args: argparse.Namespace) -> None:
         threshold=threshold,
         title=f"ptsmc worst-case --controller {args.controller} ({args.approximator})",
     )
-    figure.savefig(out / "convergence.png", dpi=130)
-    plt.close(figure)
+    save_figure(figure, out / "convergence.png")
     response = replay(out / "worst.json")
     figure = worst_trajectory_figure(
         response,
@@ -255,8 +273,7 @@ def _figures(out: Path, results: dict, best, args: argparse.Namespace) -> None:
         band=args.tolerance,
         title=f"worst scenario: {best.objective} = {best.value:.4g}",
     )
-    figure.savefig(out / "worst_trajectory.png", dpi=130)
-    plt.close(figure)
+    save_figure(figure, out / "worst_trajectory.png")
 
 
 def replay(path: str | Path):
@@ -264,7 +281,7 @@ def replay(path: str | Path):
     same loop, leaves and initial state (``ptsmc reproduce --scenario`` runs it)."""
     from .._loop._params import load_parameters, with_parameters
     from .._loop._simulate import simulate
-    from .._scenarios._scenario import set_leaves, with_nominal_model
+    from .._scenarios._scenario import scenario_from_record, set_leaves, with_nominal_model
 
     try:
         report = json.loads(Path(path).read_text())
@@ -281,8 +298,7 @@ def replay(path: str | Path):
     if args.params:
         _, values = load_parameters(args.params)
         system = with_parameters(system, values)
-    scenario = dict(report["scenario"])
-    x0 = (scenario.pop("x1_0"), scenario.pop("x2_0"))
+    x0, scenario = scenario_from_record(report["scenario"], system.state_names)
     if scenario:
         system = set_leaves(with_nominal_model(system), scenario)
     start = report.get("config", {}).get("requirement_start")
@@ -292,6 +308,6 @@ def replay(path: str | Path):
         t1=args.t1,
         dt=args.dt,
         tolerance=args.tolerance,
-        robustness_start=start,
+        requirement_start=start,
         throw=False,
     )

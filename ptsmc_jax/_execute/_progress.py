@@ -10,6 +10,8 @@ import sys
 from collections.abc import Callable
 from typing import Any
 
+from .._core._validation import check_callable
+
 
 class AbstractProgress(abc.ABC):
     """What the executor tells about a run as it goes."""
@@ -96,8 +98,6 @@ class CallbackProgress(AbstractProgress):
         callback: Callable[[int, int], None],
         on_note: Callable[[str], None] | None = None,
     ):
-        from .._core._validation import check_callable
-
         check_callable("callback", callback)
         if on_note is not None:
             check_callable("on_note", on_note)

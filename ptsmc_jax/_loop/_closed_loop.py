@@ -148,6 +148,19 @@ class ClosedLoop(eqx.Module):
         """The controller's model of the plant: ``model``, or the true plant if unset."""
         return self.plant if self.model is None else self.model
 
+    @property
+    def state_names(self) -> tuple[str, ...]:
+        """The names of the plant state's components (`AbstractPlant.state_names`)."""
+        return self.plant.state_names
+
+    def reference_state(self, t: ArrayLike, dtype=None) -> Array:
+        """The plant state the reference asks for at ``t``: ``(xd, xd')`` for a plant of the
+        form (5), so that a tracking error ``e`` of (6) is the state ``reference_state(t) +
+        e`` (how a sampler's points in error coordinates become initial states)."""
+        reference = self.reference(t)
+        offset = jnp.stack([reference.position, reference.velocity])
+        return offset if dtype is None else offset.astype(dtype)
+
     def initial_state(self, x0: ArrayLike) -> ClosedLoopState:
         """``ClosedLoopState(x0, theta0, held0)`` with ``theta0`` the approximator's initial
         leaves and, for sampled-data control, nothing held yet (the first step samples)."""

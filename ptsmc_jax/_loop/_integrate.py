@@ -46,8 +46,8 @@ class Metrics(eqx.Module):
     - ``divergence_time``: the first step end at which the state was non-finite or out of
       bounds (``inf`` if never); metrics stop accumulating there.
     - ``robustness``: the robustness of the predefined-time requirement "from
-      ``robustness_start`` on, ``|e|`` stays below the band" in signal temporal logic,
-      ``rho = min over samples t_k >= robustness_start of (tolerance - |e(t_k)|)``: positive
+      ``requirement_start`` on, ``|e|`` stays below the band" in signal temporal logic,
+      ``rho = min over samples t_k >= requirement_start of (tolerance - |e(t_k)|)``: positive
       when it holds (by that margin), negative when it is falsified; ``+inf`` if no sample
       lies in the window, ``-inf`` if the trajectory diverged.
     """
@@ -121,13 +121,13 @@ def _accumulate(
     tolerance,
     sliding_tolerance,
     alive,
-    robustness_start=-jnp.inf,
+    requirement_start=-jnp.inf,
 ) -> _Accumulator:
     """Fold the sample ``k`` at time ``t`` into the running metrics (masked by ``alive``)."""
     e, s, u = observation.tracking_error, observation.sliding, observation.control
     values = _integrands(t, e, u)
     # Half a step of slack, so that a window starting on the grid includes that sample.
-    inside = t >= robustness_start - 0.5 * dt
+    inside = t >= requirement_start - 0.5 * dt
     margin = jnp.where(inside, tolerance - jnp.abs(e), jnp.inf)
     updated = _Accumulator(
         error_exit=jnp.where(jnp.abs(e) > tolerance, t + dt, acc.error_exit),
@@ -223,7 +223,7 @@ def integrate(
     tolerance: float = 1e-2,
     sliding_tolerance: float | None = None,
     state_bound: float = 1e8,
-    robustness_start: float | None = None,
+    requirement_start: float | None = None,
     monitor: Callable[[PyTree], PyTree] | None = None,
     update: Callable[[Array, Array, PyTree], PyTree] | None = None,
     checkpoint: bool = False,
@@ -251,7 +251,7 @@ def integrate(
         tolerance: the band of ``e`` of the settling time.
         sliding_tolerance: the band of ``s`` of the reaching time (default ``tolerance``).
         state_bound: the magnitude beyond which the rollout has diverged.
-        robustness_start: where the window of [`Metrics.robustness`][ptsmc_jax.Metrics]
+        requirement_start: where the window of [`Metrics.robustness`][ptsmc_jax.Metrics]
             begins (default ``t0``; ``T1 + T2`` for the predefined-time requirement).
         monitor: selects the part of the state checked for divergence (default all of it);
             checking a closed loop's plant state alone is faster per step (docs/benchmarks.md)
@@ -278,8 +278,8 @@ def integrate(
     check_positive("sliding_tolerance", sliding_tolerance)
     check_positive("state_bound", state_bound)
     check_integer("unroll", unroll, lower=1)
-    start = t0 if robustness_start is None else robustness_start
-    check_real("robustness_start", start)
+    start = t0 if requirement_start is None else requirement_start
+    check_real("requirement_start", start)
     if save_every is not None:
         check_integer("save_every", save_every, lower=1)
         if num_steps % save_every != 0:

@@ -22,10 +22,10 @@ def metrics_from_signals(
     *,
     tolerance: float = 1e-2,
     sliding_tolerance: float | None = None,
-    robustness_start: float | None = None,
+    requirement_start: float | None = None,
 ) -> Metrics:
     """Settling and reaching times, ISE/IAE/ITAE, effort, chattering, peak and the robustness
-    of the predefined-time requirement (from ``robustness_start``, default the first sample)
+    of the predefined-time requirement (from ``requirement_start``, default the first sample)
     of sampled signals.
 
     ``time`` must be uniformly spaced and increasing, with at least two samples, and the
@@ -78,7 +78,7 @@ def metrics_from_signals(
     )
     alive = jnp.cumprod(finite).astype(bool)  # every sample up to this one is finite
     sliding_tolerance = tolerance if sliding_tolerance is None else sliding_tolerance
-    start = float(time[0]) if robustness_start is None else float(robustness_start)
+    start = float(time[0]) if requirement_start is None else float(requirement_start)
 
     def fold(acc, sample):
         k, t, observation, alive = sample

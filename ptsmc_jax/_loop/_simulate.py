@@ -15,6 +15,7 @@ from .._core._validation import (
 from .._physics._approximator import AbstractApproximator
 from ._closed_loop import ClosedLoop
 from ._integrate import Metrics, RolloutResult, step_count
+from ._options import DEFAULT_STEP
 
 
 class Response(eqx.Module):
@@ -56,7 +57,7 @@ def _simulate(
     tolerance: float,
     sliding_tolerance: float | None,
     state_bound: float,
-    robustness_start: float | None,
+    requirement_start: float | None,
     checkpoint: bool,
     throw: bool,
 ) -> Response:
@@ -70,7 +71,7 @@ def _simulate(
         tolerance=tolerance,
         sliding_tolerance=sliding_tolerance,
         state_bound=state_bound,
-        robustness_start=robustness_start,
+        requirement_start=requirement_start,
         checkpoint=checkpoint,
     )
     observation = rollout.observations
@@ -99,13 +100,13 @@ def simulate(
     *,
     t0: float = 0.0,
     t1: float = 2.0,
-    dt: float = 1e-4,
+    dt: float = DEFAULT_STEP,
     solver: diffrax.AbstractSolver | None = None,
     save_every: int | None = 1,
     tolerance: float = 1e-2,
     sliding_tolerance: float | None = None,
     state_bound: float = 1e8,
-    robustness_start: float | None = None,
+    requirement_start: float | None = None,
     checkpoint: bool = False,
     throw: bool = True,
 ) -> Response:
@@ -134,7 +135,7 @@ def simulate(
         sliding_tolerance: The band of the reaching time of ``s``; ``None``: ``tolerance``.
         state_bound: The magnitude of a state component beyond which the rollout is declared
             diverged.
-        robustness_start: Where the window of the robustness of the predefined-time
+        requirement_start: Where the window of the robustness of the predefined-time
             requirement begins (``metrics.robustness``); ``None``: ``t0``.
         checkpoint: Rematerialise the steps in reverse mode (bounded memory for gradients
             through long horizons; see [integrate][ptsmc_jax.integrate]).
@@ -175,7 +176,7 @@ def simulate(
         float(tolerance),
         None if sliding_tolerance is None else float(sliding_tolerance),
         float(state_bound),
-        None if robustness_start is None else float(robustness_start),
+        None if requirement_start is None else float(requirement_start),
         checkpoint,
         throw,
     )

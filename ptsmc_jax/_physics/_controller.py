@@ -87,6 +87,14 @@ class AbstractController(eqx.Module):
         flips = law.switching.hard_flip_fraction(s)
         return 2 * law.switching_gain * flips / (jnp.abs(jnp.asarray(input_gain)) * dt)
 
+    @property
+    def predefined_bound(self) -> float | None:
+        """The predefined bound on the ideal settling time of ``e`` from any initial state
+        (``T1 + T2`` of the PT-NTSMC, docs: Theory, the predefined bound), as a number; ``None``
+        for a controller that guarantees none (the default). Read from concrete gains, not
+        under ``jit``."""
+        return None
+
     @abc.abstractmethod
     def __call__(
         self,
@@ -133,6 +141,16 @@ class SlidingModeController(AbstractController):
             return {}
         info = ParameterInfo(name="h", tuned_by_default=False)
         return {"saturation_bound": (lambda c: c.saturation_bound, info)}
+
+    @property
+    def predefined_bound(self) -> float | None:
+        """``T1 + T2`` where the surface and the reaching law both declare a predefined time
+        (``predefined_time``: (7) and (25), the PT-NTSMC): ``e`` reaches 0 on ``s = 0`` within
+        ``T1`` after ``s`` reached 0 within ``T2``; ``None`` otherwise."""
+        sliding, reaching = self.surface.predefined_time, self.reaching_law.predefined_time
+        if sliding is None or reaching is None:
+            return None
+        return float(sliding) + float(reaching)
 
     def __call__(
         self,

@@ -20,6 +20,12 @@ class AbstractFriction(eqx.Module):
     def bound(self) -> Array:
         """A bound on ``|psi_d|`` over all velocities (Assumption 1)."""
 
+    def smoothed(self, smoothing: ArrayLike) -> "AbstractFriction":
+        """The differentiable stand-in that gradient methods use in its place, with its
+        discontinuities smoothed over a velocity width ``smoothing``: itself, for a friction
+        that is smooth already (the default), `SmoothStribeckFriction` for (48)-(49)."""
+        return self
+
 
 class NoFriction(AbstractFriction):
     """``psi_d = 0``: the disturbance-free plant."""
@@ -75,6 +81,19 @@ class StribeckFriction(AbstractFriction):
         if self.printed:
             return jnp.asarray(jnp.inf)
         return jnp.maximum(self.coulomb, self.static)
+
+    def smoothed(self, smoothing: ArrayLike) -> AbstractFriction:
+        """`SmoothStribeckFriction` with the same coefficients; the literal print
+        (``printed=True``) has no smooth form here and stays as it is."""
+        if self.printed:
+            return self
+        return SmoothStribeckFriction(
+            coulomb=self.coulomb,
+            static=self.static,
+            decay=self.decay,
+            threshold=self.threshold,
+            smoothing=smoothing,
+        )
 
 
 class SmoothStribeckFriction(AbstractFriction):

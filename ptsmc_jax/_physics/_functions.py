@@ -99,6 +99,13 @@ class AbstractSwitching(eqx.Module):
         smooth surrogate uses to estimate the chattering it hides (docs/tuning.md).
         """
 
+    def smoothed(self, epsilon: ArrayLike) -> "AbstractSwitching":
+        """The differentiable stand-in that gradient methods use in its place:
+        ``tanh(s / epsilon)`` (`SmoothSign`) for every switching function, itself included
+        (``epsilon`` replaces its own). A switching function with a smooth form of its own
+        overrides this."""
+        return SmoothSign(epsilon)
+
 
 class HardSign(AbstractSwitching):
     """``sign(s)``, the discontinuous law of (25). Zero derivative almost everywhere."""

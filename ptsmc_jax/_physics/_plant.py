@@ -41,6 +41,14 @@ class AbstractPlant(eqx.Module):
     def disturbance_bound(self) -> Array:
         """``ell`` of Assumption 1: ``|psi| <= ell``."""
 
+    @property
+    def state_names(self) -> tuple[str, ...]:
+        """The names of the state's components, in order: ``("x1", "x2")`` for a plant of the
+        form (5). Every layer above the physics names the state from here: samplers and
+        search spaces (``x1_range``), result files (``x1_0``), the command line
+        (``--x0-range x1=LOW:HIGH``)."""
+        return ("x1", "x2")
+
     def vector_field(
         self, t: ArrayLike, x: State, u: ArrayLike, external: ArrayLike | None = None
     ) -> State:

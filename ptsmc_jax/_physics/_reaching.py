@@ -39,6 +39,12 @@ class AbstractReachingLaw(eqx.Module):
         """The gain of the switching term (``K`` of (25), ``D2`` of (51)): what must exceed
         the bound on approximation error plus disturbance, (39)-(40)."""
 
+    @property
+    def predefined_time(self) -> Array | None:
+        """The time within which ``s' = -r(s)`` brings ``s`` to 0 from any initial value,
+        where the law guarantees one (``T2`` of (25)); ``None`` for the others."""
+        return None
+
 
 class PredefinedTimeReachingLaw(AbstractReachingLaw):
     """``r(s) = phi(s; T2, eta2) + K sign(s)`` (25).
@@ -74,6 +80,11 @@ class PredefinedTimeReachingLaw(AbstractReachingLaw):
     def switching_gain(self) -> Array:
         """``K`` of (25)."""
         return self.K
+
+    @property
+    def predefined_time(self) -> Array:
+        """``T2``: ``s' = -r(s)`` brings ``s`` to 0 before it (Lemma 1)."""
+        return self.T2
 
 
 class FixedTimeReachingLaw(AbstractReachingLaw):

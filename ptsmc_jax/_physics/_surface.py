@@ -41,6 +41,12 @@ class AbstractSurface(eqx.Module):
     def rate_terms(self, e: ArrayLike, edot: ArrayLike, h: ArrayLike) -> SurfaceRate:
         """``sigma'(e) e'`` split into its saturated singular part and its regular part."""
 
+    @property
+    def predefined_time(self) -> Array | None:
+        """The time within which ``e`` reaches 0 on ``s = 0`` from any initial error, where
+        the surface guarantees one (``T1`` of (7), Lemma 4); ``None`` for the others."""
+        return None
+
 
 class PredefinedTimeSurface(AbstractSurface):
     """The predefined-time non-singular terminal surface (7): ``s = e' + phi(e; T1, eta1)``.
@@ -70,6 +76,11 @@ class PredefinedTimeSurface(AbstractSurface):
         check_exponent("eta1", self.eta1)
         check_positive("alpha", self.alpha)
         check_positive("beta", self.beta)
+
+    @property
+    def predefined_time(self) -> Array:
+        """``T1``: on ``s = 0``, ``e`` reaches 0 before it (Lemma 4)."""
+        return self.T1
 
     def __call__(self, e: ArrayLike, edot: ArrayLike) -> Array:
         """``s = e' + phi(e; T1, eta1)`` (7)."""

@@ -8,7 +8,9 @@ chunks are computed, which is what makes an interrupted sweep resumable (docs/sw
 """
 
 import abc
+import functools
 import math
+from collections.abc import Mapping
 from typing import ClassVar, Literal
 
 import equinox as eqx
@@ -24,29 +26,34 @@ Coordinates = Literal["state", "error"]
 _TWO_TO_MINUS_53 = 1.0 / 9007199254740992.0
 
 
-@jax.jit
-def _bits(key_data: jax.Array, high: jax.Array, low: jax.Array) -> jax.Array:
+@functools.partial(jax.jit, static_argnums=3)
+def _bits(key_data: jax.Array, high: jax.Array, low: jax.Array, words: int) -> jax.Array:
     key = jax.random.wrap_key_data(key_data, impl="threefry2x32")
-    return _bits_of(key, high, low)
+    return _bits_of(key, high, low, words)
 
 
-@jax.jit
-def _stream_bits(key_data: jax.Array, stream: jax.Array, high: jax.Array, low: jax.Array):
+@functools.partial(jax.jit, static_argnums=4)
+def _stream_bits(
+    key_data: jax.Array, stream: jax.Array, high: jax.Array, low: jax.Array, words: int
+):
     key = jax.random.fold_in(jax.random.wrap_key_data(key_data, impl="threefry2x32"), stream)
-    return _bits_of(key, high, low)
+    return _bits_of(key, high, low, words)
 
 
-def _bits_of(key: jax.Array, high: jax.Array, low: jax.Array) -> jax.Array:
+def _bits_of(key: jax.Array, high: jax.Array, low: jax.Array, words: int) -> jax.Array:
 
     def one(high, low):
         subkey = jax.random.fold_in(jax.random.fold_in(key, high), low)
-        return jax.random.bits(subkey, (4,), dtype=jnp.uint32)
+        return jax.random.bits(subkey, (max(words, 4),), dtype=jnp.uint32)
 
     return jax.vmap(one)(high, low)
 
 
-def uniform_samples(seed: int, indices: np.ndarray, *, stream: int = 0) -> np.ndarray:
-    """Two float64 uniforms in ``[0, 1)`` per index, shape ``(len(indices), 2)``.
+def uniform_samples(
+    seed: int, indices: np.ndarray, *, stream: int = 0, count: int = 2
+) -> np.ndarray:
+    """``count`` float64 uniforms in ``[0, 1)`` per index, shape ``(len(indices), count)``
+    (two by default, one per component of a two-component state).
 
     Sample ``i`` depends only on ``(seed, i)``: it comes from the key ``fold_in(key(seed), i)``
     (the index is folded in as two 31-bit halves, so any non-negative ``int64`` index works,
@@ -58,13 +65,15 @@ def uniform_samples(seed: int, indices: np.ndarray, *, stream: int = 0) -> np.nd
     high = (indices >> 31).astype(np.uint32)
     low = (indices & 0x7FFFFFFF).astype(np.uint32)
     key_data = jax.random.key_data(jax.random.key(int(seed), impl="threefry2x32"))
+    words = 2 * max(int(count), 1)  # two 32-bit words per 53-bit uniform
     if stream:
         stream_id = np.asarray(stream, dtype=np.uint32)
-        bits = np.asarray(_stream_bits(key_data, stream_id, high, low), dtype=np.uint64)
+        bits = np.asarray(_stream_bits(key_data, stream_id, high, low, words), dtype=np.uint64)
     else:
-        bits = np.asarray(_bits(key_data, high, low), dtype=np.uint64)
+        bits = np.asarray(_bits(key_data, high, low, words), dtype=np.uint64)
     high_bits, low_bits = bits[:, 0::2] >> np.uint64(5), bits[:, 1::2] >> np.uint64(6)
-    return (high_bits * np.uint64(67108864) + low_bits).astype(np.float64) * _TWO_TO_MINUS_53
+    uniforms = (high_bits * np.uint64(67108864) + low_bits).astype(np.float64) * _TWO_TO_MINUS_53
+    return uniforms[:, : int(count)]
 
 
 def _check_range(name: str, bounds: tuple[float, float]) -> None:
@@ -122,6 +131,10 @@ class AbstractSampler(eqx.Module):
         """Raise ``ValueError`` if the sampler cannot draw ``n`` points."""
         check_integer("n", n, lower=1)
 
+    def check_state_names(self, names: tuple[str, ...]) -> None:
+        """Raise ``ValueError`` unless its points have one component per name of the plant's
+        state (`AbstractPlant.state_names`); a sampler that cannot tell accepts any."""
+
     def describe(self) -> dict:
         """The sampler as JSON-friendly data (saved in meta.json)."""
         fields = {name: getattr(self, name) for name in self.__dataclass_fields__}
@@ -133,27 +146,111 @@ class AbstractSampler(eqx.Module):
         return _NAMES[cls]
 
 
-class BoxSampler(AbstractSampler):
-    """Plant states ``(x1(0), x2(0))`` uniform in the box ``x1_range x x2_range``.
+#: The single joint's default box: the region ``[-1.5, 1.5] x [-3, 3]`` covered by the
+#: default ENN's centres (``ENN_BOX`` of the paper example), where the network can learn ``f``.
+_DEFAULT_RANGES: dict[str, tuple[float, float]] = {"x1": (-1.5, 1.5), "x2": (-3.0, 3.0)}
+
+
+def _named_ranges(
+    x1_range: tuple[float, float] | None,
+    x2_range: tuple[float, float] | None,
+    ranges: Mapping[str, tuple[float, float]] | None,
+) -> tuple[tuple[str, tuple[float, float]], ...]:
+    """The ranges of a box or grid sampler by state component: ``ranges``, or the single
+    joint's spellings ``x1_range`` and ``x2_range`` (each defaulting to the default box)."""
+    if ranges is None:
+        chosen = {
+            "x1": _DEFAULT_RANGES["x1"] if x1_range is None else x1_range,
+            "x2": _DEFAULT_RANGES["x2"] if x2_range is None else x2_range,
+        }
+        return tuple(chosen.items())
+    if x1_range is not None or x2_range is not None:
+        raise ValueError(
+            "ranges and x1_range/x2_range are not allowed together: x1_range and x2_range are "
+            "the single joint's spellings of ranges={'x1': ..., 'x2': ...}"
+        )
+    if not isinstance(ranges, Mapping) or not ranges:
+        raise ValueError(
+            f"ranges = {ranges!r} is not allowed: give one (LOW, HIGH) per state component "
+            "by name, e.g. {'x1': (-1.5, 1.5), 'x2': (-3.0, 3.0)}"
+        )
+    for name in ranges:
+        if not isinstance(name, str) or not name.isidentifier():
+            raise ValueError(f"ranges key {name!r} is not allowed: name a state component")
+    return tuple(ranges.items())
+
+
+class _NamedBox(AbstractSampler):
+    """A sampler over a box of plant states with one ``(low, high)`` range per named state
+    component, in the plant's order (`AbstractPlant.state_names`)."""
+
+    ranges: eqx.AbstractVar[tuple[tuple[str, tuple[float, float]], ...]]
+    coordinates: ClassVar[Coordinates] = "state"
+
+    def __check_init__(self):
+        for name, bounds in self.ranges:
+            _check_range(f"{name}_range", bounds)
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        """The state components it draws, in order."""
+        return tuple(name for name, _ in self.ranges)
+
+    def range_of(self, name: str) -> tuple[float, float]:
+        """The ``(low, high)`` range of the component ``name``."""
+        return dict(self.ranges)[name]
+
+    @property
+    def x1_range(self) -> tuple[float, float]:
+        """The range of ``x1`` (the single joint's position)."""
+        return self.range_of("x1")
+
+    @property
+    def x2_range(self) -> tuple[float, float]:
+        """The range of ``x2`` (the single joint's velocity)."""
+        return self.range_of("x2")
+
+    def check_state_names(self, names: tuple[str, ...]) -> None:
+        """Its components must be the plant's, in the plant's order."""
+        if self.names != tuple(names):
+            raise ValueError(
+                f"the {self.name()} sampler draws the components {self.names}, but the "
+                f"plant's state is {tuple(names)}: give one range per component, e.g. "
+                f"ranges={{{', '.join(repr(n) + ': (LOW, HIGH)' for n in names)}}}"
+            )
+
+    def describe(self) -> dict:
+        """The sampler as JSON-friendly data: ``{name}_range`` per component."""
+        fields = {f"{name}_range": bounds for name, bounds in self.ranges}
+        return {"sampler": self.name(), "coordinates": self.coordinates, **fields}
+
+
+class BoxSampler(_NamedBox):
+    """Plant states uniform in a box: one ``(low, high)`` range per state component,
+    ``ranges={"x1": (-1.5, 1.5), "x2": (-3.0, 3.0)}`` (any plant: the names are the plant's
+    `state_names`), or, for the single joint, ``x1_range x x2_range``.
 
     Default box: the region ``[-1.5, 1.5] x [-3, 3]`` covered by the default ENN's centres
     (``ENN_BOX`` of the paper example), where the network can learn ``f``.
     """
 
-    x1_range: tuple[float, float] = (-1.5, 1.5)
-    x2_range: tuple[float, float] = (-3.0, 3.0)
-    coordinates: ClassVar[Coordinates] = "state"
+    ranges: tuple[tuple[str, tuple[float, float]], ...]
 
-    def __check_init__(self):
-        _check_range("x1_range", self.x1_range)
-        _check_range("x2_range", self.x2_range)
+    def __init__(
+        self,
+        x1_range: tuple[float, float] | None = None,
+        x2_range: tuple[float, float] | None = None,
+        *,
+        ranges: Mapping[str, tuple[float, float]] | None = None,
+    ):
+        self.ranges = _named_ranges(x1_range, x2_range, ranges)
 
     def sample(self, seed: int, indices: np.ndarray, n: int) -> np.ndarray:
         """``lower + (upper - lower) * U`` per axis."""
         indices = self._check_sample(seed, indices, n)
-        u = uniform_samples(seed, indices)
-        lower = np.array([self.x1_range[0], self.x2_range[0]], dtype=np.float64)
-        upper = np.array([self.x1_range[1], self.x2_range[1]], dtype=np.float64)
+        u = uniform_samples(seed, indices, count=len(self.ranges))
+        lower = np.array([bounds[0] for _, bounds in self.ranges], dtype=np.float64)
+        upper = np.array([bounds[1] for _, bounds in self.ranges], dtype=np.float64)
         return lower + (upper - lower) * u
 
 
@@ -179,6 +276,15 @@ class LogRadiusSampler(AbstractSampler):
                 "not allowed: radius_min must be smaller than radius_max"
             )
 
+    def check_state_names(self, names: tuple[str, ...]) -> None:
+        """Its errors ``(e, e')`` are polar draws of two components: the plant's state must
+        have two (a plant of the form (5))."""
+        if len(names) != 2:
+            raise ValueError(
+                f"the log-radius sampler draws two-component errors (e, e'), but the plant's "
+                f"state is {tuple(names)}: use BoxSampler(ranges=...) or FixedState(x0)"
+            )
+
     def sample(self, seed: int, indices: np.ndarray, n: int) -> np.ndarray:
         """``r = radius_min (radius_max / radius_min)^U1``, ``theta = 2 pi U2``."""
         indices = self._check_sample(seed, indices, n)
@@ -189,41 +295,60 @@ class LogRadiusSampler(AbstractSampler):
         return np.stack([radius * np.cos(angle), radius * np.sin(angle)], axis=-1)
 
 
-class GridSampler(AbstractSampler):
-    """Plant states on the regular ``m x m`` grid over ``x1_range x x2_range`` (``N = m^2``),
-    both ends included, ordered row by row (``x1`` slowest). The seed is not used.
+class GridSampler(_NamedBox):
+    """Plant states on the regular grid of ``m`` points per component over the box (``N =
+    m^d`` for ``d`` components), both ends included, ordered row by row (the first component
+    slowest; for the single joint ``x1`` slowest). The seed is not used.
     """
 
-    x1_range: tuple[float, float] = (-1.5, 1.5)
-    x2_range: tuple[float, float] = (-3.0, 3.0)
-    coordinates: ClassVar[Coordinates] = "state"
+    ranges: tuple[tuple[str, tuple[float, float]], ...]
 
-    def __check_init__(self):
-        _check_range("x1_range", self.x1_range)
-        _check_range("x2_range", self.x2_range)
+    def __init__(
+        self,
+        x1_range: tuple[float, float] | None = None,
+        x2_range: tuple[float, float] | None = None,
+        *,
+        ranges: Mapping[str, tuple[float, float]] | None = None,
+    ):
+        self.ranges = _named_ranges(x1_range, x2_range, ranges)
+
+    def _side(self, n: int) -> int:
+        dims = len(self.ranges)
+        side = round(n ** (1.0 / dims))
+        for candidate in (side - 1, side, side + 1):
+            if candidate >= 1 and candidate**dims == n:
+                return candidate
+        return 0
 
     def check_size(self, n: int) -> None:
-        """``N`` must be a perfect square ``m^2``."""
+        """``N`` must be a perfect power ``m^d``."""
         super().check_size(n)
-        side = math.isqrt(n)
-        if side * side != n:
+        dims = len(self.ranges)
+        if self._side(n) == 0:
+            side = math.isqrt(n) if dims == 2 else max(1, int(n ** (1.0 / dims)))
+            power = "perfect square m^2" if dims == 2 else f"perfect power m^{dims}"
             raise ValueError(
-                f"N = {n} is not allowed with the grid sampler: N must be a perfect square "
-                f"m^2 (m points per axis), e.g. {side * side} or {(side + 1) ** 2}"
+                f"N = {n} is not allowed with the grid sampler: N must be a {power} "
+                f"(m points per axis), e.g. {side**dims} or {(side + 1) ** dims}"
             )
 
     def sample(self, seed: int, indices: np.ndarray, n: int) -> np.ndarray:
-        """Point ``i`` is ``(x1[i // m], x2[i % m])`` of two ``linspace`` axes."""
+        """Point ``i`` has the mixed-radix digits of ``i`` in base ``m`` as its axis indices,
+        on ``linspace`` axes (for two components ``(x1[i // m], x2[i % m])``)."""
         indices = np.asarray(self._check_sample(seed, indices, n), dtype=np.int64)
-        side = math.isqrt(n)
+        side = self._side(n)
         axis = lambda bounds, j: (
             bounds[0] + (bounds[1] - bounds[0]) * j / (side - 1) if side > 1 else bounds[0]
         )
-        rows, columns = indices // side, indices % side
+        digits, rest = [], indices
+        for _ in self.ranges:
+            digits.append(rest % side)
+            rest = rest // side
+        digits.reverse()  # the first component varies slowest
         return np.stack(
             [
-                np.broadcast_to(axis(self.x1_range, rows.astype(np.float64)), indices.shape),
-                np.broadcast_to(axis(self.x2_range, columns.astype(np.float64)), indices.shape),
+                np.broadcast_to(axis(bounds, digit.astype(np.float64)), indices.shape)
+                for (_, bounds), digit in zip(self.ranges, digits, strict=True)
             ],
             axis=-1,
         ).astype(np.float64)
@@ -243,6 +368,14 @@ class FixedState(AbstractSampler):
             check_real(f"x0[{i}]", value)
             if not math.isfinite(float(value)):
                 raise ValueError(f"x0 = {self.x0!r} is not allowed: x0 must be finite")
+
+    def check_state_names(self, names: tuple[str, ...]) -> None:
+        """``x0`` must have one value per component of the plant's state."""
+        if len(self.x0) != len(names):
+            raise ValueError(
+                f"x0 = {tuple(self.x0)!r} is not allowed: the plant's state {tuple(names)} has "
+                f"{len(names)} components"
+            )
 
     def sample(self, seed: int, indices: np.ndarray, n: int) -> np.ndarray:
         """``x0`` for every index."""
@@ -268,10 +401,13 @@ def make_sampler(
     *,
     x1_range: tuple[float, float] | None = None,
     x2_range: tuple[float, float] | None = None,
+    ranges: Mapping[str, tuple[float, float]] | None = None,
     radius_min: float | None = None,
     radius_max: float | None = None,
 ) -> AbstractSampler:
-    """The sampler called ``name`` (``box``, ``log-radius``, ``grid``) with the given options.
+    """The sampler called ``name`` (``box``, ``log-radius``, ``grid``) with the given options:
+    the box's ``ranges`` by state component (``--x0-range NAME=LOW:HIGH``), or the single
+    joint's ``x1_range`` and ``x2_range``, or the log-radius sampler's radii.
 
     Options that do not apply to the sampler raise ``ValueError`` rather than being ignored.
     """
@@ -280,10 +416,12 @@ def make_sampler(
     given = {
         "x1_range": x1_range,
         "x2_range": x2_range,
+        "x0_range": ranges,
         "radius_min": radius_min,
         "radius_max": radius_max,
     }
     own = ("radius_min", "radius_max") if name == "log-radius" else ("x1_range", "x2_range")
+    own = own if name == "log-radius" else (*own, "x0_range")
     stray = ["--" + key.replace("_", "-") for key, v in given.items() if v is not None]
     stray = [flag for flag in stray if flag[2:].replace("-", "_") not in own]
     if stray:
@@ -299,12 +437,22 @@ def make_sampler(
             if value is not None:
                 check_real(key, value)
         return LogRadiusSampler(**{k: float(v) for k, v in radii.items() if v is not None})
-    ranges = {"x1_range": x1_range, "x2_range": x2_range}
-    for key, value in ranges.items():
+    cls = BoxSampler if name == "box" else GridSampler
+    if ranges is not None:
+        if x1_range is not None or x2_range is not None:
+            raise ValueError(
+                "--x0-range cannot be used with --x1-range or --x2-range (they are the single "
+                "joint's spellings of --x0-range x1=LOW:HIGH and x2=LOW:HIGH)"
+            )
+        for key, value in ranges.items():
+            _check_range(f"{key}_range", value)
+        return cls(ranges={k: (float(v[0]), float(v[1])) for k, v in ranges.items()})
+    single = {"x1_range": x1_range, "x2_range": x2_range}
+    for key, value in single.items():
         if value is not None:
             _check_range(key, value)
-    options = {k: (float(v[0]), float(v[1])) for k, v in ranges.items() if v is not None}
-    return BoxSampler(**options) if name == "box" else GridSampler(**options)
+    pair = lambda v: None if v is None else (float(v[0]), float(v[1]))
+    return cls(x1_range=pair(x1_range), x2_range=pair(x2_range))
 
 
 __all__ = [

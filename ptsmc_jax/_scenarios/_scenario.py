@@ -14,8 +14,8 @@ nominal values and the mismatch between model and truth is what the sweep measur
 ``model.mass`` to vary the model as well.
 
 Samplers map an index to a scenario and nothing else (docs/sweeps.md): the initial-state
-samplers of `ptsmc_jax._scenarios._samplers`, and a `ParameterSampler` of named ranges with a uniform
-(``random``), Sobol, Latin-hypercube or grid design; `ScenarioSampler` is their product.
+samplers of `ptsmc_jax._scenarios._samplers`, and a `ParameterSampler` of named ranges with a
+uniform (``random``), Sobol, Latin-hypercube or grid design; `ScenarioSampler` is their product.
 """
 
 import dataclasses
@@ -412,16 +412,78 @@ class ParameterSampler:
         }
 
 
-@dataclasses.dataclass(frozen=True)
-class Scenarios:
-    """The scenarios of some indices: initial points in the sampler's ``coordinates``
-    (``(len, state)``), the varied leaves' values, and each scenario's own seed (for the
-    random disturbances and measurement noise, `with_scenario_seed`)."""
+class Scenario(eqx.Module):
+    """What one trajectory of a batch has of its own, as a pytree: its ``initial_state`` (in
+    ``coordinates``: the plant state, or the tracking error (6) for a sampler that draws
+    errors), the values of the varied ``leaves`` of the true loop by dotted path, and its
+    own ``seed`` (combined into every ``seed`` leaf: random disturbances, measurement
+    noise). A batch of scenarios is the same object with a leading axis on every leaf, as a
+    `ScenarioSampler` draws it and as ``vmap`` slices it; `apply_scenario` applies one.
+    """
 
-    points: np.ndarray
-    coordinates: str
-    parameters: dict[str, np.ndarray]
-    seeds: np.ndarray
+    initial_state: Any
+    leaves: dict[str, Any]
+    seed: Any
+    coordinates: str = eqx.field(static=True, default="state")
+
+    def __len__(self) -> int:
+        return int(np.shape(self.initial_state)[0])
+
+
+def apply_scenario(
+    system: Any, scenario: Scenario, *, seeded: bool, t0: float = 0.0
+) -> tuple[Any, Any]:
+    """``(system, x0)`` of one scenario: ``system`` with the scenario's leaves set
+    (`set_leaves`) and, if ``seeded``, its seed combined into every ``seed`` leaf
+    (`with_scenario_seed`), and the initial plant state, ``x0 = xd(t0) + e`` for a scenario
+    in error coordinates (`ClosedLoop.reference_state` of the scenario's own loop).
+    Traceable: it runs per scenario under ``vmap``. The one place a scenario meets a loop."""
+    system = set_leaves(system, scenario.leaves)
+    if seeded:
+        system = with_scenario_seed(system, scenario.seed)
+    x0 = scenario.initial_state
+    if scenario.coordinates != "state":
+        x0 = x0 + system.reference_state(t0, x0.dtype)
+    return system, x0
+
+
+#: The single joint's state: its result files keep the columns they always had.
+SINGLE_JOINT_STATE: tuple[str, ...] = ("x1", "x2")
+
+
+def initial_columns(state_names: Sequence[str]) -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """The result-file columns of an initial state and its tracking error: ``<name>_0`` per
+    state component, and ``e_<name>_0`` for its error, except for the single joint's
+    ``(x1, x2)``, whose error columns stay ``e0`` and ``edot0``."""
+    names = tuple(state_names)
+    errors = ("e0", "edot0") if names == SINGLE_JOINT_STATE else tuple(f"e_{n}_0" for n in names)
+    return tuple(f"{name}_0" for name in names), errors
+
+
+def scenario_record(
+    state_names: Sequence[str], initial_state: Any, leaves: Mapping[str, Any]
+) -> dict[str, float]:
+    """One scenario as the flat record of the result files (worst.json, a tuning report):
+    ``{"<name>_0": value}`` per state component, then the leaves by path."""
+    state = np.asarray(initial_state, dtype=np.float64).reshape(-1)
+    record = {f"{name}_0": float(value) for name, value in zip(state_names, state, strict=True)}
+    return record | {name: float(np.asarray(value)) for name, value in leaves.items()}
+
+
+def scenario_from_record(
+    record: Mapping[str, Any], state_names: Sequence[str]
+) -> tuple[np.ndarray, dict[str, float]]:
+    """``(initial state, leaves)`` of a `scenario_record`; ``ValueError`` naming a missing
+    state component."""
+    missing = [f"{name}_0" for name in state_names if f"{name}_0" not in record]
+    if missing:
+        raise ValueError(
+            f"the scenario {dict(record)!r} has no {', '.join(missing)}: it is not a scenario "
+            f"of a plant with the state {tuple(state_names)}"
+        )
+    state = np.asarray([float(record[f"{name}_0"]) for name in state_names], dtype=np.float64)
+    names = {f"{name}_0" for name in state_names}
+    return state, {key: float(value) for key, value in record.items() if key not in names}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -458,6 +520,7 @@ class ScenarioSampler:
     def check_system(self, system: Any) -> None:
         """Raise ``ValueError`` unless every varied name is a scalar leaf of ``system`` and
         both ends of its range are values its module accepts."""
+        self.initial.check_state_names(system.state_names)
         for name in self.names:
             check_leaf_name(system, name)
         if self.parameters is not None:
@@ -465,13 +528,14 @@ class ScenarioSampler:
                 for value in {float(bounds.low), float(bounds.high)}:
                     check_leaf_value(system, bounds.name, value)
 
-    def sample(self, seed: int, indices: np.ndarray, n: int) -> Scenarios:
-        """The scenarios of ``indices`` (of ``n``)."""
+    def sample(self, seed: int, indices: np.ndarray, n: int) -> Scenario:
+        """The scenarios of ``indices`` (of ``n``), as one batched `Scenario` of NumPy
+        arrays."""
         points = self.initial.sample(seed, indices, n)
         parameters = {} if self.parameters is None else self.parameters.sample(seed, indices, n)
         bits = uniform_samples(seed, np.asarray(indices, dtype=np.int64), stream=0x5EED)[:, 0]
         seeds = (bits * 2.0**31).astype(np.int64).astype(np.int32)
-        return Scenarios(points, self.initial.coordinates, parameters, seeds)
+        return Scenario(points, parameters, seeds, self.initial.coordinates)
 
     def describe(self) -> dict[str, Any]:
         """Both factors, for meta.json."""

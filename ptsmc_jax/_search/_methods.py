@@ -14,6 +14,7 @@ stored ones) instead of storing the method's state.
 import abc
 import dataclasses
 import functools
+import time
 import types
 from typing import Any
 
@@ -24,6 +25,8 @@ import optax
 
 from .._core._names import SEARCH_METHODS
 from .._core._validation import check_integer, check_positive
+from .._execute import NoProgress, read_arrays
+from .._scenarios._scenario import _sobol, _stream_uniforms
 
 #: Badness used in place of ``inf`` (a divergence, a never-settled state) where arithmetic
 #: needs a finite number (CMA-ES's ranking, a gradient step's selection).
@@ -109,8 +112,6 @@ class RandomSearch(AbstractSearch):
 def unit_points(seed: int, indices: np.ndarray, dims: int, design: str) -> np.ndarray:
     """Points ``indices`` of a uniform (threefry, per index, streams independent of the
     scenario samplers') or scrambled Sobol design: the scenario layer's own designs."""
-    from .._scenarios._scenario import _sobol, _stream_uniforms
-
     if design == "sobol":
         return _sobol(dims, seed, np.asarray(indices))
     return _stream_uniforms(seed, np.asarray(indices), dims, stream=101)
@@ -372,8 +373,6 @@ class SearchRun:
 def _stored_batches(store: Any) -> dict[int, dict[str, np.ndarray]]:
     """The batches a previous run stored, by batch number, up to the first missing or
     unreadable one (noted: the search recomputes from there)."""
-    from .._execute import read_arrays
-
     found: dict[int, dict[str, np.ndarray]] = {}
     generation = 0
     while store.chunk_path(generation).exists():
@@ -417,10 +416,6 @@ def run_search(
     them again, so it ends where an uninterrupted search would. ``on_batch(generation,
     candidates, outputs)`` is called after each batch (evaluated or replayed).
     """
-    import time
-
-    from .._execute import NoProgress
-
     check_integer("budget", budget, lower=1)
     progress = NoProgress() if progress is None else progress
     start = time.perf_counter()

@@ -3,8 +3,8 @@
 A sweep is a client of the one executor (`ptsmc_jax._execute.execute`): its per-scenario
 evaluation is ``jax.vmap`` of exactly the rollout `simulate` runs (`integrate` over the
 `ClosedLoop`'s ``vector_field`` and ``observe`` with ``save_every=None``), on the system with
-that scenario's leaves set (`ptsmc_jax._scenarios._scenario`), so memory per scenario does not grow with
-the horizon and every metric is accumulated online. The executor computes the scenarios in
+that scenario's leaves set (`ptsmc_jax._scenarios._scenario`), so memory per scenario does not
+grow with the horizon and every metric is accumulated online. The executor computes the scenarios in
 chunks of one size on all devices (or pinned CPU worker processes), writes each finished chunk
 atomically to ``DIR/chunks/`` and, on a restart with the same folder and configuration, reuses
 the chunks it finds, so the results equal an uninterrupted run's (docs/sweeps.md).
@@ -20,7 +20,6 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any
 
-import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -31,7 +30,6 @@ from .._core._validation import (
     check_float_dtype,
     check_instance,
     check_integer,
-    check_positive,
     warn_if_implicit_float32,
 )
 from .._execute import (
@@ -48,18 +46,20 @@ from .._execute import (
     write_json,
 )
 from .._loop._closed_loop import ClosedLoop
-from .._loop._integrate import RolloutResult, step_count
-from .._loop._params import controller_name, get_parameters
-from .._physics._reaching import PredefinedTimeReachingLaw
-from .._physics._surface import PredefinedTimeSurface
+from .._loop._describe import describe_system, predefined_bound
+from .._loop._integrate import RolloutResult
+from .._loop._options import RolloutOptions
 from .._scenarios._samplers import AbstractSampler, BoxSampler
 from .._scenarios._scenario import (
+    SINGLE_JOINT_STATE,
+    Scenario,
     ScenarioSampler,
+    apply_scenario,
     as_scenario_sampler,
+    initial_columns,
     seed_paths,
     set_leaves,
     with_nominal_model,
-    with_scenario_seed,
 )
 
 #: The columns of ``results.csv`` of a sweep that varies no leaf, in order (docs/sweeps.md
@@ -81,10 +81,18 @@ _METRICS = ("settling_time", "reaching_time", "ise", "peak_u", "chattering", "di
 _FORMAT_VERSION = 2
 
 
-def csv_columns(varied: Sequence[str] = (), seeded: bool = False) -> tuple[str, ...]:
-    """The columns of ``results.csv``: the initial state and error, one per varied leaf
-    (headed by its name), ``scenario_seed`` if the system has seeded noise, the metrics."""
-    return (*CSV_COLUMNS[:4], *varied, *(("scenario_seed",) if seeded else ()), *CSV_COLUMNS[4:])
+def csv_columns(
+    varied: Sequence[str] = (),
+    seeded: bool = False,
+    state_names: Sequence[str] = SINGLE_JOINT_STATE,
+) -> tuple[str, ...]:
+    """The columns of ``results.csv``: the initial state and error (`initial_columns` of the
+    plant's ``state_names``: ``x1_0, x2_0, e0, edot0`` for the single joint), one per varied
+    leaf (headed by its name), ``scenario_seed`` if the system has seeded noise, the
+    metrics."""
+    states, errors = initial_columns(state_names)
+    seed = ("scenario_seed",) if seeded else ()
+    return (*states, *errors, *varied, *seed, *CSV_COLUMNS[4:])
 
 
 def _result_names() -> dict[int, str]:
@@ -120,6 +128,7 @@ class SweepResult:
     meta: dict[str, Any]
     parameters: dict[str, np.ndarray] = dataclasses.field(default_factory=dict)
     scenario_seed: np.ndarray | None = None
+    state_names: tuple[str, ...] = SINGLE_JOINT_STATE
 
     @property
     def diverged(self) -> np.ndarray:
@@ -129,7 +138,9 @@ class SweepResult:
     @property
     def initial_error_norm(self) -> np.ndarray:
         """``|(e(0), e'(0))|``, the size of the initial tracking error."""
-        return np.hypot(self.initial_errors[:, 0], self.initial_errors[:, 1])
+        if self.initial_errors.shape[1] == 2:
+            return np.hypot(self.initial_errors[:, 0], self.initial_errors[:, 1])
+        return np.linalg.norm(self.initial_errors, axis=1)
 
     @property
     def predefined_bound(self) -> float | None:
@@ -145,11 +156,10 @@ class SweepResult:
     def columns(self) -> dict[str, np.ndarray]:
         """The columns of ``results.csv`` (`csv_columns`) as a dict of arrays."""
         seeded = {} if self.scenario_seed is None else {"scenario_seed": self.scenario_seed}
+        states, errors = initial_columns(self.state_names)
         return {
-            "x1_0": self.initial_states[:, 0],
-            "x2_0": self.initial_states[:, 1],
-            "e0": self.initial_errors[:, 0],
-            "edot0": self.initial_errors[:, 1],
+            **{name: self.initial_states[:, i] for i, name in enumerate(states)},
+            **{name: self.initial_errors[:, i] for i, name in enumerate(errors)},
             **self.parameters,
             **seeded,
             "settling_time": self.settling_time,
@@ -165,24 +175,6 @@ class SweepResult:
 
 
 # --------------------------------------------------------------------------- the batched rollout
-
-
-@dataclasses.dataclass(frozen=True)
-class RolloutOptions:
-    """The options of one rollout that a sweep's scenarios share (see `simulate`)."""
-
-    t0: float
-    t1: float
-    dt: float
-    solver: diffrax.AbstractSolver
-    tolerance: float
-    sliding_tolerance: float | None
-    state_bound: float
-    robustness_start: float | None = None
-
-    def rollout_options(self) -> dict[str, Any]:
-        """The keyword arguments of `ClosedLoop.rollout` (and `integrate`) they stand for."""
-        return {field.name: getattr(self, field.name) for field in dataclasses.fields(self)}
 
 
 class SweepEvaluation(AbstractEvaluation):
@@ -206,12 +198,9 @@ class SweepEvaluation(AbstractEvaluation):
         options = self.options
 
         def one(points, parameters, seed):
-            system = set_leaves(self.system, parameters)
-            if self.seeded:
-                system = with_scenario_seed(system, seed)
-            reference = system.reference(options.t0)
-            offset = jnp.stack([reference.position, reference.velocity]).astype(points.dtype)
-            x0 = points if self.coordinates == "state" else points + offset
+            scenario = Scenario(points, parameters, seed, self.coordinates)
+            system, x0 = apply_scenario(self.system, scenario, seeded=self.seeded, t0=options.t0)
+            offset = system.reference_state(options.t0, points.dtype)
             rollout = system.rollout(x0, **options.rollout_options(), save_every=None, unroll=2)
             metrics = rollout.metrics
             return {
@@ -252,45 +241,6 @@ def _versions() -> dict[str, str]:
     return versions
 
 
-def predefined_bound(system: ClosedLoop) -> float | None:
-    """``T1 + T2``, the predefined bound on the ideal settling time (docs: Theory, the
-    controller).
-
-    ``None`` unless the controller is a PT-NTSMC (surface (7) and reaching law (25)).
-    """
-    surface = getattr(system.controller, "surface", None)
-    reaching_law = getattr(system.controller, "reaching_law", None)
-    if isinstance(surface, PredefinedTimeSurface) and isinstance(
-        reaching_law, PredefinedTimeReachingLaw
-    ):
-        return float(surface.T1) + float(reaching_law.T2)
-    return None
-
-
-def _describe_system(system: ClosedLoop) -> dict[str, Any]:
-    description: dict[str, Any] = {
-        "controller_class": type(system.controller).__name__,
-        "approximator_class": type(system.approximator).__name__,
-        "plant_class": type(system.plant).__name__,
-        "friction_class": type(getattr(system.plant, "friction", None)).__name__,
-        "reference_class": type(system.reference).__name__,
-        "disturbance_class": type(system.disturbance).__name__,
-        "approximator_input": system.approximator_input,
-        "actuator_limit": float(system.actuator.limit),
-        "rate_limit": float(system.actuator.rate_limit),
-        "sample_period": None if system.sampling is None else float(system.sampling.period),
-        "measurement_noise": None if system.sampling is None else float(system.sampling.noise),
-    }
-    try:
-        description["controller"] = controller_name(system)
-        description["parameters"] = {
-            name: float(value) for name, value in get_parameters(system).items()
-        }
-    except ValueError:
-        description["controller"] = None
-    return description
-
-
 # ------------------------------------------------------------------------------------ the sweep
 
 
@@ -300,13 +250,7 @@ def sweep(
     *,
     n: int,
     seed: int = 0,
-    t0: float = 0.0,
-    t1: float = 2.0,
-    dt: float = 1e-3,
-    solver: diffrax.AbstractSolver | None = None,
-    tolerance: float = 1e-2,
-    sliding_tolerance: float | None = None,
-    state_bound: float = 1e8,
+    options: RolloutOptions | None = None,
     dtype: Any = None,
     chunk_size: int = 4096,
     out: str | Path | None = None,
@@ -328,14 +272,9 @@ def sweep(
             controller's model stays nominal (`ptsmc_jax._scenarios._scenario.with_nominal_model`).
         n: the number of scenarios.
         seed: the seed of the sampler (and of each scenario's own noise seed).
-        t0: the start of the horizon (each scenario is rolled out exactly as ``simulate(...,
-            save_every=None, throw=False)`` would, with the options below).
-        t1: the end of the horizon.
-        dt: the fixed step.
-        solver: the diffrax solver of each step (default ``diffrax.Euler()``).
-        tolerance: the band of ``|e|`` of the settling time.
-        sliding_tolerance: the band of ``|s|`` of the reaching time (default: ``tolerance``).
-        state_bound: the magnitude beyond which a rollout is declared diverged.
+        options: the horizon, step, solver, bands and divergence bound of every rollout
+            (`RolloutOptions`; default ``RolloutOptions()``): each scenario is rolled out
+            exactly as ``simulate(..., save_every=None, throw=False)`` would with them.
         dtype: the float dtype of the rollout (default: JAX's default float; ``float32``
             casts the system's gains and the states).
         chunk_size: scenarios computed at once per device (worker): memory is bounded for any
@@ -377,12 +316,10 @@ def sweep(
     check_integer("chunk_size", chunk_size, lower=1)
     chunk_size = min(int(chunk_size), n)
     check_integer("seed", seed, lower=0)
-    num_steps = step_count(t0, t1, dt)
-    system.check_rollout(float(dt))
-    check_positive("tolerance", tolerance)
-    if sliding_tolerance is not None:
-        check_positive("sliding_tolerance", sliding_tolerance)
-    check_positive("state_bound", state_bound)
+    options = RolloutOptions() if options is None else options
+    check_instance("options", options, RolloutOptions, hint="e.g. RolloutOptions(dt=1e-3)")
+    num_steps = options.num_steps
+    system.check_rollout(options.dt)
     try:
         dtype = jnp.dtype(jnp.result_type(float) if dtype is None else dtype)
     except TypeError:
@@ -395,21 +332,10 @@ def sweep(
         raise ValueError(
             f"dtype = {dtype} needs 64-bit JAX: set jax.config.update('jax_enable_x64', True)"
         )
-    solver = diffrax.Euler() if solver is None else solver
-    check_instance("solver", solver, diffrax.AbstractSolver, hint="e.g. diffrax.Euler()")
     if workers is not None and devices is not None:
         raise ValueError("devices and workers are not allowed together: give one of them")
     backend = make_backend(devices, workers)
     reporter = as_progress(progress)
-    options = RolloutOptions(
-        t0=float(t0),
-        t1=float(t1),
-        dt=float(dt),
-        solver=solver,
-        tolerance=float(tolerance),
-        sliding_tolerance=None if sliding_tolerance is None else float(sliding_tolerance),
-        state_bound=float(state_bound),
-    )
     if any(name == "plant" or name.startswith("plant.") for name in scenarios.names):
         system = with_nominal_model(system)
     # A range LOW = HIGH pins its leaf: set once here, not per scenario, so that pinning a leaf
@@ -429,14 +355,16 @@ def sweep(
         "t1": options.t1,
         "dt": options.dt,
         "num_steps": num_steps,
-        "solver": type(solver).__name__,
+        "solver": type(options.solver).__name__,
         "tolerance": options.tolerance,
         "sliding_tolerance": options.sliding_tolerance,
         "state_bound": options.state_bound,
         "dtype": dtype.name,
         "chunk_size": chunk_size,
-        "system": _describe_system(system),
+        "system": describe_system(system),
     }
+    if options.requirement_start is not None:  # (recorded only when set: older runs resume)
+        run_config["requirement_start"] = options.requirement_start
     is_writer = jax.process_index() == 0
     store = None
     if out is not None:
@@ -452,21 +380,21 @@ def sweep(
 
     def items(start: int, stop: int):
         drawn = scenarios.sample(int(seed), np.arange(start, stop), n)
-        if not np.all(np.isfinite(drawn.points)):
+        if not np.all(np.isfinite(drawn.initial_state)):
             raise ValueError(
                 f"the {scenarios.initial.name()} sampler gave non-finite initial states for "
                 f"scenarios {start}:{stop}"
             )
         batch = {
-            "points": drawn.points.astype(dtype),
+            "points": drawn.initial_state.astype(dtype),
             "parameters": {
-                name: drawn.parameters[name].astype(dtype) for name in names if name not in pinned
+                name: drawn.leaves[name].astype(dtype) for name in names if name not in pinned
             },
-            "seeds": drawn.seeds,
+            "seeds": drawn.seed,
         }
-        record = {f"parameter:{name}": drawn.parameters[name] for name in names}
+        record = {f"parameter:{name}": drawn.leaves[name] for name in names}
         if seeded:
-            record["scenario_seed"] = drawn.seeds
+            record["scenario_seed"] = drawn.seed
         return batch, record
 
     evaluation = SweepEvaluation(
@@ -498,7 +426,8 @@ def sweep(
         "n": n,
         "predefined_bound": predefined_bound(system),
         "varied": list(names),
-        "csv_columns": list(csv_columns(names, seeded)),
+        "state_names": list(system.state_names),
+        "csv_columns": list(csv_columns(names, seeded, system.state_names)),
         "result_counts": {result_names[int(c)]: int(k) for c, k in zip(codes, counts, strict=True)},
         "diverged": int(np.sum(gathered["result"] != int(RolloutResult.successful._value))),
         "versions": _versions(),
@@ -526,6 +455,7 @@ def sweep(
         meta=meta,
         parameters={name: gathered[f"parameter:{name}"] for name in names},
         scenario_seed=gathered["scenario_seed"] if seeded else None,
+        state_names=tuple(system.state_names),
     )
     if out is not None and is_writer:
         save_sweep(out, result)
@@ -587,17 +517,19 @@ def load_sweep(out: str | Path) -> SweepResult:
     except (OSError, json.JSONDecodeError) as error:
         raise ValueError(f"{str(out / 'meta.json')!r} cannot be read: {error}") from None
     varied = list(meta.get("varied", []))
+    state_names = tuple(meta.get("state_names", SINGLE_JOINT_STATE))
     if (out / "results.npz").exists():
         with np.load(out / "results.npz") as data:
             arrays = {name: data[name] for name in data.files}
         parameters = {name: arrays.pop(f"parameter:{name}") for name in varied}
-        return SweepResult(**arrays, meta=meta, parameters=parameters)
+        return SweepResult(**arrays, meta=meta, parameters=parameters, state_names=state_names)
     column = read_csv(out / "results.csv")
     diverged = column["diverged"].astype(bool)
     seeds = column.get("scenario_seed")
+    states, errors = initial_columns(state_names)
     return SweepResult(
-        initial_states=np.stack([column["x1_0"], column["x2_0"]], axis=-1),
-        initial_errors=np.stack([column["e0"], column["edot0"]], axis=-1),
+        initial_states=np.stack([column[name] for name in states], axis=-1),
+        initial_errors=np.stack([column[name] for name in errors], axis=-1),
         settling_time=column["settling_time"],
         reaching_time=column["reaching_time"],
         ise=column["ise"],
@@ -613,6 +545,7 @@ def load_sweep(out: str | Path) -> SweepResult:
         meta=meta,
         parameters={name: column[name] for name in varied},
         scenario_seed=None if seeds is None else seeds.astype(np.int32),
+        state_names=state_names,
     )
 
 

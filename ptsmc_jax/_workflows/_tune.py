@@ -25,7 +25,7 @@ import functools
 import json
 import math
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any, NamedTuple, cast
 
@@ -64,7 +64,9 @@ from .._execute import (
     write_json,
 )
 from .._loop._closed_loop import ClosedLoop, Observation
+from .._loop._describe import describe_system
 from .._loop._integrate import Metrics, integrate, step_count
+from .._loop._options import RolloutOptions
 from .._loop._paper import paper_example
 from .._loop._params import (
     controller_name,
@@ -77,6 +79,7 @@ from .._loop._params import (
     to_unconstrained,
     with_parameters,
 )
+from .._loop._smoothing import smooth_surrogate as smooth_surrogate
 from .._physics._constraints import (
     ABOVE_ONE as ABOVE_ONE,
     POSITIVE as POSITIVE,
@@ -84,21 +87,22 @@ from .._physics._constraints import (
     Constraint as Constraint,
     above as above,
 )
-from .._physics._friction import SmoothStribeckFriction, StribeckFriction
-from .._physics._functions import AbstractSwitching, SmoothSign
 from .._scenarios._samplers import AbstractSampler, BoxSampler
 from .._scenarios._scenario import (
+    SINGLE_JOINT_STATE,
     ParameterSampler,
+    Scenario,
     ScenarioSampler,
+    apply_scenario,
     as_scenario_sampler,
     check_leaf_name,
     seed_paths,
-    set_leaves,
     with_nominal_model,
-    with_scenario_seed,
 )
+from .._search import METHODS
 from ._risk import cvar, cvar_weights, parse_risk, risk_value
 from ._tune_methods import adversarial_scenarios, cmaes, nelder_mead
+from ._worst_case import OBJECTIVES, SearchSpace
 
 # ---------------------------------------------------------------------------------------------
 # The loss.
@@ -185,33 +189,6 @@ class TuningLoss:
 
 # ---------------------------------------------------------------------------------------------
 # The smooth surrogate and the rollout of the loss.
-
-
-def smooth_surrogate(
-    system: ClosedLoop, epsilon: ArrayLike, friction_smoothing: ArrayLike = 2.5e-3
-) -> ClosedLoop:
-    """The same closed loop with every switching function ``tanh(s / epsilon)`` (`SmoothSign`)
-    and the Stribeck friction (48)-(49) replaced by `SmoothStribeckFriction`.
-
-    Only what gradients cannot pass through is replaced; gains, approximator, reference and
-    everything else are shared. ``epsilon`` may be traced (annealing recompiles nothing).
-    """
-
-    def replace(node):
-        if isinstance(node, AbstractSwitching):
-            return SmoothSign(epsilon)
-        if isinstance(node, StribeckFriction) and not node.printed:
-            return SmoothStribeckFriction(
-                coulomb=node.coulomb,
-                static=node.static,
-                decay=node.decay,
-                threshold=node.threshold,
-                smoothing=friction_smoothing,
-            )
-        return node
-
-    is_node = lambda node: isinstance(node, AbstractSwitching | StribeckFriction)
-    return jax.tree.map(replace, system, is_leaf=is_node)
 
 
 def checkpoint_block(num_steps: int) -> int:
@@ -344,10 +321,8 @@ def _scenario(system: ClosedLoop, item: Any, seeded: bool) -> tuple[ClosedLoop, 
     into every ``seed`` leaf (`with_scenario_seed`). Traceable: it runs per item under vmap."""
     if not isinstance(item, Mapping):
         return system, item
-    system = set_leaves(system, item["parameters"])
-    if seeded:
-        system = with_scenario_seed(system, item["seeds"])
-    return system, item["initial_states"]
+    scenario = Scenario(item["initial_states"], item["parameters"], item["seeds"])
+    return apply_scenario(system, scenario, seeded=seeded)
 
 
 def _evaluate(
@@ -376,8 +351,7 @@ def evaluate_gains(
     system: ClosedLoop,
     initial_states: Float[ArrayLike, "batch 2"],
     *,
-    t1: float = 2.0,
-    dt: float = 1e-4,
+    options: RolloutOptions | None = None,
     loss: TuningLoss | None = None,
     parameters: Mapping[str, ArrayLike] | None = None,
     seeds: ArrayLike | None = None,
@@ -390,17 +364,44 @@ def evaluate_gains(
     and ``seeds`` (``(batch,)`` integers combined into every ``seed`` leaf) make each initial
     state a scenario: its own true plant, disturbance, ... (the controller's model stays
     what ``system.model`` is; `with_nominal_model` fixes it to the nominal plant).
+
+    ``options`` (`RolloutOptions`, default ``RolloutOptions(tolerance=loss.tolerance)``: the
+    horizon ``[0, 2]`` s at the default step) give the horizon and step; the rollout starts at
+    ``t0 = 0`` with explicit Euler, on whose steps the loss's integrals ride, and the band of
+    the metrics is the loss's ``tolerance``.
     """
     loss = TuningLoss() if loss is None else loss
     check_instance("loss", loss, TuningLoss)
     check_instance("system", system, ClosedLoop)
-    states = _check_states(initial_states)
-    step_count(0.0, t1, dt)
+    options = RolloutOptions(tolerance=loss.tolerance) if options is None else options
+    check_tuning_options("options", options, loss)
+    t1, dt = options.t1, options.dt
+    states = _check_states(initial_states, system.state_names)
     if parameters is None and seeds is None:
         return _evaluate_jit(system, states, float(t1), float(dt), loss, None)
     batch = _scenario_batch(system, states, parameters, seeds)
     seeded = seeds is not None
     return _evaluate_jit(system, batch, float(t1), float(dt), loss, None, True, seeded)
+
+
+def check_tuning_options(name: str, options: Any, loss: TuningLoss) -> None:
+    """Raise unless ``options`` is a `RolloutOptions` a tuning loss can be computed with: from
+    ``t0 = 0``, explicit Euler (the loss's integrals ride on its steps), the band of the
+    loss's ``tolerance``, and nothing the loss's rollout does not use."""
+    check_instance(name, options, RolloutOptions, hint="e.g. RolloutOptions(t1=1.0)")
+    default = RolloutOptions(t1=options.t1, dt=options.dt, tolerance=loss.tolerance)
+    for field in ("t0", "solver", "tolerance", "sliding_tolerance", "state_bound"):
+        value, allowed = getattr(options, field), getattr(default, field)
+        if value != allowed:
+            raise ValueError(
+                f"{name}.{field} = {value!r} is not allowed: a tuning loss's rollout has "
+                f"{field} = {allowed!r} (the loss's own band is loss.tolerance)"
+            )
+    if options.requirement_start is not None:
+        raise ValueError(
+            f"{name}.requirement_start = {options.requirement_start!r} is not allowed: a tuning "
+            "loss has no requirement window (its late-settling term starts at loss.target_time)"
+        )
 
 
 def _scenario_batch(system, states, parameters, seeds) -> dict[str, Any]:
@@ -424,10 +425,23 @@ def _scenario_batch(system, states, parameters, seeds) -> dict[str, Any]:
     return {"initial_states": states, "parameters": values, "seeds": jnp.asarray(seeds, jnp.int32)}
 
 
-def _check_states(initial_states: ArrayLike) -> Array:
+def check_box_size(name: str, corner: Sequence[float], state_names: Sequence[str]) -> None:
+    """Raise unless a box corner has one value per component of the plant's state."""
+    if len(corner) != len(state_names):
+        raise ValueError(
+            f"{name} has {len(corner)} values per corner, but the plant's state "
+            f"{tuple(state_names)} has {len(state_names)} components"
+        )
+
+
+def _check_states(initial_states: ArrayLike, state_names: Sequence[str]) -> Array:
     states = np.asarray(initial_states, dtype=float)
-    if states.ndim != 2 or states.shape[1] != 2 or states.shape[0] < 1:
-        raise ValueError(f"initial_states has shape {states.shape}; expected (batch, 2)")
+    dims = len(state_names)
+    if states.ndim != 2 or states.shape[1] != dims or states.shape[0] < 1:
+        raise ValueError(
+            f"initial_states has shape {states.shape}; expected (batch, {dims}), one column "
+            f"per component of the plant's state {tuple(state_names)}"
+        )
     if not np.all(np.isfinite(states)):
         raise ValueError("initial_states must be finite (no NaN/inf)")
     return jnp.asarray(states, dtype=float)
@@ -701,9 +715,6 @@ class AdversarialConfig:
     objective: str = "settling_time"
 
     def __post_init__(self):
-        from .._search._methods import METHODS
-        from ._worst_case import OBJECTIVES
-
         check_integer("adversarial every", self.every, lower=1)
         check_integer("adversarial budget", self.budget, lower=1)
         check_integer("adversarial batch_size", self.batch_size, lower=1)
@@ -836,15 +847,16 @@ class TuneConfig:
             object.__setattr__(self, "lower_bounds", bounds)
         box_error = ValueError(
             f"initial_box = {self.initial_box!r} is not allowed: it must be "
-            "((x1_lo, x2_lo), (x1_hi, x2_hi)) with finite lo < hi"
+            "((x1_lo, x2_lo, ...), (x1_hi, x2_hi, ...)), one finite lo < hi per state component"
         )
         try:
             lower, upper = (np.asarray(corner, float) for corner in self.initial_box)
         except (TypeError, ValueError):
             raise box_error from None
         if (
-            lower.shape != (2,)
-            or upper.shape != (2,)
+            lower.ndim != 1
+            or lower.shape != upper.shape
+            or lower.size < 1
             or not np.all(np.isfinite(lower) & np.isfinite(upper) & (lower < upper))
         ):
             raise box_error
@@ -914,6 +926,17 @@ class TuneConfig:
                     "alternates gradient steps with worst-case searches (method='gradient')"
                 )
 
+    def training_options(self) -> RolloutOptions:
+        """The rollout of every training step: ``[0, t1]`` with step ``dt``, the loss's band."""
+        return RolloutOptions(t1=self.t1, dt=self.dt, tolerance=self.loss.tolerance)
+
+    def evaluation_options(self) -> RolloutOptions:
+        """The rollout of the evaluations before and after tuning (and of the adversary's
+        search): ``[0, evaluation_t1]`` with step ``evaluation_dt``, the loss's band."""
+        return RolloutOptions(
+            t1=self.evaluation_t1, dt=self.evaluation_dt, tolerance=self.loss.tolerance
+        )
+
     def to_dict(self) -> dict[str, Any]:
         """The configuration as JSON-friendly data (`from_dict` inverts it)."""
         return dataclasses.asdict(self)
@@ -934,11 +957,13 @@ class TuneConfig:
             data["initial_box"] = tuple(tuple(corner) for corner in data["initial_box"])
         return cls(**data)
 
-    def box_sampler(self) -> BoxSampler:
-        """The initial states of ``initial_box`` as a `BoxSampler` (scenario tuning's default
-        initial-state sampler)."""
-        (x1_lo, x2_lo), (x1_hi, x2_hi) = self.initial_box
-        return BoxSampler(x1_range=(x1_lo, x1_hi), x2_range=(x2_lo, x2_hi))
+    def box_sampler(self, state_names: Sequence[str] = SINGLE_JOINT_STATE) -> BoxSampler:
+        """The initial states of ``initial_box`` as a `BoxSampler` over the plant's
+        ``state_names`` (scenario tuning's default initial-state sampler)."""
+        lower, upper = self.initial_box
+        check_box_size("initial_box", lower, state_names)
+        ranges = {name: (lo, hi) for name, lo, hi in zip(state_names, lower, upper, strict=True)}
+        return BoxSampler(ranges=ranges)
 
     def epsilon_schedule(self) -> optax.Schedule:
         """``epsilon_k = max(epsilon_start (epsilon_end / epsilon_start)^(k / m), epsilon_end)``
@@ -959,7 +984,8 @@ def sample_initial_states(config: TuneConfig) -> tuple[Array, Array]:
     upper = jnp.asarray(config.initial_box[1], dtype=float)
 
     def draw(key, n):
-        return jax.random.uniform(key, (n, 2), dtype=lower.dtype, minval=lower, maxval=upper)
+        shape = (n, lower.shape[0])
+        return jax.random.uniform(key, shape, dtype=lower.dtype, minval=lower, maxval=upper)
 
     return draw(train_key, config.batch_size), draw(heldout_key, config.heldout_size)
 
@@ -1043,14 +1069,13 @@ TUNE_STATE_FILE = "tune_state.npz"
 
 def _run_config(system, config, optimizer, epsilon_schedule) -> dict[str, Any]:
     """What a resumed run must share with the interrupted one (with the system's leaves)."""
-    from ._sweep import _describe_system
 
     return {
         "config": config.to_dict(),
         "custom_optimizer": optimizer is not None,
         "custom_epsilon_schedule": epsilon_schedule is not None,
         "x64": bool(jax.config.read("jax_enable_x64")),
-        "system": _describe_system(system),
+        "system": describe_system(system),
     }
 
 
@@ -1118,7 +1143,7 @@ def sample_scenarios(
     error coordinates become plant states with the reference at ``t = 0``."""
     count = config.batch_size + config.heldout_size
     drawn = sampler.sample(config.seed, np.arange(count), count)
-    points = np.asarray(drawn.points, dtype=np.float64)
+    points = np.asarray(drawn.initial_state, dtype=np.float64)
     if drawn.coordinates != "state":
         reference = system.reference(0.0)
         points = points + np.asarray([reference.position, reference.velocity], np.float64)
@@ -1128,21 +1153,23 @@ def sample_scenarios(
             "initial_states": np.asarray(points[start:stop]),
             "parameters": {
                 name: np.asarray(values[start:stop], dtype=np.float64)
-                for name, values in drawn.parameters.items()
+                for name, values in drawn.leaves.items()
             },
-            "seeds": np.asarray(drawn.seeds[start:stop], dtype=np.int32),
+            "seeds": np.asarray(drawn.seed[start:stop], dtype=np.int32),
         }
 
     return part(0, config.batch_size), part(config.batch_size, count)
 
 
-def _as_scenario_sampler(scenarios: Any, config: TuneConfig) -> ScenarioSampler | None:
+def _as_scenario_sampler(
+    scenarios: Any, config: TuneConfig, state_names: Sequence[str] = SINGLE_JOINT_STATE
+) -> ScenarioSampler | None:
     """The run's `ScenarioSampler`: as given, or a `ParameterSampler` with initial states
     uniform in ``config.initial_box``; ``None`` for the nominal run."""
     if scenarios is None:
         return None
     if isinstance(scenarios, ParameterSampler):
-        return ScenarioSampler(config.box_sampler(), scenarios)
+        return ScenarioSampler(config.box_sampler(state_names), scenarios)
     if isinstance(scenarios, ScenarioSampler | AbstractSampler):
         return as_scenario_sampler(scenarios)
     raise ValueError(
@@ -1268,7 +1295,7 @@ def tune(
     initial_values = {key: float(value) for key, value in get_parameters(system).items()}
     u = to_unconstrained(system, names, initial_values, bounds)
     alpha = parse_risk(config.risk)
-    sampler = _as_scenario_sampler(scenarios, config)
+    sampler = _as_scenario_sampler(scenarios, config, system.state_names)
     adversarial = config.adversarial
     seeded = False
     train_states: Any
@@ -1284,9 +1311,9 @@ def tune(
         train_states, heldout_states = sample_scenarios(sampler, config, system)
     space = None
     if adversarial is not None:
-        from ._worst_case import SearchSpace
-
-        space = ScenarioSampler(config.box_sampler()) if sampler is None else sampler
+        space = (
+            ScenarioSampler(config.box_sampler(system.state_names)) if sampler is None else sampler
+        )
         SearchSpace.from_sampler(space)  # refuses a space a search cannot explore
     chunk_size = config.chunk_size
     if adversarial is not None and chunk_size is None:
@@ -1412,9 +1439,7 @@ def tune(
                             space,
                             adversarial=adversarial,
                             seed=config.seed + len(rounds),
-                            t1=config.evaluation_t1,
-                            dt=config.evaluation_dt,
-                            tolerance=config.loss.tolerance,
+                            options=config.evaluation_options(),
                         )
                         train_states = _append_scenarios(train_states, found_states, found_values)
                         rounds.append({"step": step, **info})
@@ -1533,8 +1558,7 @@ def tune(
         evaluation = evaluate_gains(
             candidate,
             _states_of(heldout_states),
-            t1=config.evaluation_t1,
-            dt=config.evaluation_dt,
+            options=config.evaluation_options(),
             loss=config.loss,
             parameters=None if scenarios is None else scenarios["parameters"],
             seeds=scenarios["seeds"] if scenarios is not None and seeded else None,

@@ -22,7 +22,10 @@ from typing import Any
 
 import numpy as np
 
+from .._loop._options import RolloutOptions
+from .._scenarios._scenario import scenario_from_record
 from .._search._methods import CMAES, FINITE_WORST, _stored_batches, run_search
+from ._worst_case import worst_case
 
 #: ``losses(candidates)``: the batch loss of each row of ``(k, n)`` unconstrained candidates.
 BatchLoss = Callable[[np.ndarray], np.ndarray]
@@ -160,15 +163,11 @@ def adversarial_scenarios(
     *,
     adversarial: Any,
     seed: int,
-    t1: float,
-    dt: float,
-    tolerance: float,
+    options: RolloutOptions,
 ) -> tuple[np.ndarray, dict[str, np.ndarray], dict[str, Any]]:
     """The ``adversarial.add`` worst distinct scenarios `worst_case` finds against ``system``
     (the current gains, discontinuous) in ``space`` (a `ScenarioSampler`): ``(initial states
-    (k, 2), {leaf: (k,) values}, what the search found)``."""
-    from ._worst_case import worst_case
-
+    (k, state), {leaf: (k,) values}, what the search found)``."""
     result = worst_case(
         system,
         space,
@@ -177,15 +176,16 @@ def adversarial_scenarios(
         budget=adversarial.budget,
         seed=int(seed),
         batch_size=adversarial.batch_size,
-        t1=float(t1),
-        dt=float(dt),
-        tolerance=float(tolerance),
+        options=options,
     )
     found = [result.scenario] + [entry["scenario"] for entry in result.next_worst]
     found = found[: adversarial.add]
-    states = np.asarray([[point["x1_0"], point["x2_0"]] for point in found], dtype=np.float64)
-    names = [name for name in found[0] if name not in ("x1_0", "x2_0")]
-    values = {name: np.asarray([point[name] for point in found], np.float64) for name in names}
+    parsed = [scenario_from_record(point, system.state_names) for point in found]
+    states = np.stack([state for state, _ in parsed]).astype(np.float64)
+    names = list(parsed[0][1])
+    values = {
+        name: np.asarray([leaves[name] for _, leaves in parsed], np.float64) for name in names
+    }
     info = {
         "objective": result.objective,
         "value": result.value,

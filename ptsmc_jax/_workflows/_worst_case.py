@@ -2,8 +2,8 @@
 
 Random sampling only shows that the bound held where one looked; a falsification tool searches
 for the scenario that violates the requirement. `worst_case` searches a scenario sampler's box
-(initial states and named leaves of the true loop, `ptsmc_jax._scenarios._scenario`) with a method of
-`ptsmc_jax._search._methods` (uniform or Sobol batches, CMA-ES, multi-start gradient ascent, or a
+(initial states and named leaves of the true loop, `ptsmc_jax._scenarios._scenario`) with a method
+of `ptsmc_jax._search._methods` (uniform or Sobol batches, CMA-ES, multi-start gradient ascent, or a
 hybrid), every batch through the one executor (chunks, devices or workers) and, with ``out``,
 the one store, so an interrupted search resumes.
 
@@ -23,7 +23,6 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -35,7 +34,6 @@ from .._core._validation import (
     check_instance,
     check_integer,
     check_positive,
-    check_real,
     warn_if_implicit_float32,
 )
 from .._execute import (
@@ -52,11 +50,20 @@ from .._execute import (
     write_text,
 )
 from .._loop._closed_loop import ClosedLoop
-from .._loop._integrate import RolloutResult, step_count
+from .._loop._describe import describe_system, predefined_bound
+from .._loop._integrate import RolloutResult
+from .._loop._options import RolloutOptions
+from .._loop._smoothing import smooth_surrogate, soft_robustness
 from .._scenarios._samplers import BoxSampler, FixedState
-from .._scenarios._scenario import ParameterRange, ScenarioSampler, set_leaves, with_nominal_model
+from .._scenarios._scenario import (
+    ParameterRange,
+    ScenarioSampler,
+    scenario_record,
+    set_leaves,
+    with_nominal_model,
+)
 from .._search._methods import METHODS, AbstractSearch, make_method, run_search
-from ._sweep import RolloutOptions, SweepEvaluation, _describe_system, predefined_bound
+from ._sweep import SweepEvaluation
 
 #: The objectives and their sense: +1 maximised (larger is worse), -1 minimised.
 OBJECTIVES: dict[str, int] = {
@@ -74,27 +81,30 @@ OBJECTIVES: dict[str, int] = {
 
 @dataclasses.dataclass(frozen=True)
 class SearchSpace:
-    """The box a search explores, scaled to the unit cube: the initial state's box
-    (``x1_range`` x ``x2_range``, or the fixed ``x0``) and the varied leaves' ranges (log
-    ranges in log space)."""
+    """The box a search explores, scaled to the unit cube: the initial state's box (one
+    ``(low, high)`` range per named state component, ``state_ranges``, or the fixed ``x0``)
+    and the varied leaves' ranges (log ranges in log space). ``state_names`` are the plant's
+    (`AbstractPlant.state_names`)."""
 
-    x1_range: tuple[float, float] | None
-    x2_range: tuple[float, float] | None
-    x0: tuple[float, float] | None
+    state_names: tuple[str, ...]
+    state_ranges: tuple[tuple[float, float], ...] | None
+    x0: tuple[float, ...] | None
     ranges: tuple[ParameterRange, ...]
 
     @classmethod
     def from_sampler(cls, sampler: Any) -> "SearchSpace":
-        """The box of a `ScenarioSampler` (or a bare `BoxSampler`/`FixedState`)."""
+        """The box of a `ScenarioSampler` (or a bare `BoxSampler`/`FixedState`); a fixed
+        state's components are named ``x1, x2, ...``."""
         if not isinstance(sampler, ScenarioSampler):
             sampler = ScenarioSampler(sampler)
         initial = sampler.initial
         ranges = () if sampler.parameters is None else sampler.parameters.ranges
         if isinstance(initial, BoxSampler):
-            return cls(tuple(initial.x1_range), tuple(initial.x2_range), None, ranges)  # pyright: ignore
+            bounds = tuple(tuple(bounds) for _, bounds in initial.ranges)
+            return cls(initial.names, bounds, None, ranges)  # pyright: ignore
         if isinstance(initial, FixedState):
             x0 = tuple(float(v) for v in initial.x0)
-            return cls(None, None, (x0[0], x0[1]), ranges)
+            return cls(tuple(f"x{i + 1}" for i in range(len(x0))), None, x0, ranges)
         raise ValueError(
             f"space = {type(initial).__name__} is not allowed: a search space is a box of "
             "plant states (BoxSampler) or a fixed state (FixedState), with parameter ranges"
@@ -102,8 +112,9 @@ class SearchSpace:
 
     @property
     def names(self) -> tuple[str, ...]:
-        """The coordinates, in order: ``x1_0``, ``x2_0`` (unless fixed), then the leaves."""
-        state = () if self.x0 is not None else ("x1_0", "x2_0")
+        """The coordinates, in order: ``<state>_0`` per state component (unless fixed), then
+        the leaves."""
+        state = () if self.x0 is not None else tuple(f"{n}_0" for n in self.state_names)
         return (*state, *(r.name for r in self.ranges))
 
     @property
@@ -117,8 +128,8 @@ class SearchSpace:
         ``log[j]``."""
         lower, upper, log = [], [], []
         if self.x0 is None:
-            assert self.x1_range is not None and self.x2_range is not None
-            for bounds in (self.x1_range, self.x2_range):
+            assert self.state_ranges is not None
+            for bounds in self.state_ranges:
                 lower.append(float(bounds[0]))
                 upper.append(float(bounds[1]))
                 log.append(False)
@@ -143,18 +154,36 @@ class SearchSpace:
             coordinates = xp.where(is_log, xp.exp(xp.where(is_log, coordinates, 0.0)), coordinates)
         offset = 0
         if self.x0 is not None:
-            shape = (*u.shape[:-1], 2)
+            shape = (*u.shape[:-1], len(self.x0))
             x0 = xp.broadcast_to(xp.asarray(self.x0, dtype=u.dtype), shape)
         else:
-            x0, offset = coordinates[..., :2], 2
+            offset = len(self.state_names)
+            x0 = coordinates[..., :offset]
         values = {r.name: coordinates[..., offset + j] for j, r in enumerate(self.ranges)}
         return x0, values
 
+    def unit(self) -> "SearchSpace":
+        """The same shape of box over unit ranges (log ranges over ``[1, 2]``): the static
+        part of a compiled evaluation, whose bounds come in as arrays."""
+        return dataclasses.replace(
+            self,
+            state_ranges=None
+            if self.x0 is not None
+            else tuple((0.0, 1.0) for _ in self.state_names),
+            ranges=tuple(
+                dataclasses.replace(r, low=1.0, high=2.0)
+                if r.log
+                else dataclasses.replace(r, low=0.0, high=1.0)
+                for r in self.ranges
+            ),
+        )
+
     def describe(self) -> dict[str, Any]:
-        """The box, for worst.json."""
+        """The box, for worst.json: ``<state>_range`` per state component (``None`` when the
+        state is fixed), ``x0`` and the leaves' ranges."""
+        state = [None] * len(self.state_names) if self.state_ranges is None else self.state_ranges
         return {
-            "x1_range": self.x1_range,
-            "x2_range": self.x2_range,
+            **{f"{n}_range": bounds for n, bounds in zip(self.state_names, state, strict=True)},
             "x0": self.x0,
             "ranges": {r.name: r.describe() for r in self.ranges},
         }
@@ -183,17 +212,7 @@ class SurrogateEvaluation(AbstractEvaluation):
         static part is the box's shape (names, log axes), so a new box of the same shape
         reuses the compiled surrogate."""
         lower, upper, _ = space.bounds()
-        shape = dataclasses.replace(
-            space,
-            x1_range=None if space.x0 is not None else (0.0, 1.0),
-            x2_range=None if space.x0 is not None else (0.0, 1.0),
-            ranges=tuple(
-                dataclasses.replace(r, low=1.0, high=2.0)
-                if r.log
-                else dataclasses.replace(r, low=0.0, high=1.0)
-                for r in space.ranges
-            ),
-        )
+        shape = space.unit()
         return cls(system, jnp.asarray(lower), jnp.asarray(upper), shape, options, **kwargs)
 
     def badness(self, u: Array) -> Array:
@@ -203,13 +222,9 @@ class SurrogateEvaluation(AbstractEvaluation):
         system = set_leaves(self.system, values)
         rollout = system.rollout(x0, **options.rollout_options(), save_every=1, checkpoint=True)
         e = rollout.observations.tracking_error
-        start = options.t0 if options.robustness_start is None else options.robustness_start
+        start = options.t0 if options.requirement_start is None else options.requirement_start
         inside = rollout.ts >= start - 0.5 * options.dt
-        margin = options.tolerance - jnp.sqrt(e * e + self.delta**2)
-        scaled = jnp.where(inside, -margin / self.temperature, -jnp.inf)
-        count = jnp.maximum(jnp.sum(inside), 1).astype(e.dtype)
-        soft = -self.temperature * (jax.nn.logsumexp(scaled) - jnp.log(count))
-        return -soft
+        return -soft_robustness(e, inside, options.tolerance, self.temperature, self.delta)
 
     def __call__(self, shared, batch) -> dict[str, Array]:
         """``{"badness", "gradient"}`` of every point of ``batch["u"]``."""
@@ -284,8 +299,7 @@ class WorstCaseResult:
 
 def _describe_point(space: SearchSpace, u: np.ndarray) -> dict[str, float]:
     x0, values = space.scenario(u[None, :])
-    point = {"x1_0": float(x0[0, 0]), "x2_0": float(x0[0, 1])}
-    return point | {name: float(v[0]) for name, v in values.items()}
+    return scenario_record(space.state_names, x0[0], {name: v[0] for name, v in values.items()})
 
 
 def _distinct(candidates: np.ndarray, order: np.ndarray, count: int, radius: float) -> list[int]:
@@ -307,13 +321,7 @@ def worst_case(
     budget: int = 1024,
     seed: int = 0,
     batch_size: int = 64,
-    t0: float = 0.0,
-    t1: float = 2.0,
-    dt: float = 1e-3,
-    tolerance: float = 1e-2,
-    requirement_start: float | None = None,
-    solver: diffrax.AbstractSolver | None = None,
-    state_bound: float = 1e8,
+    options: RolloutOptions | None = None,
     chunk_size: int | None = None,
     time_limit: float | None = None,
     out: str | Path | None = None,
@@ -330,23 +338,20 @@ def worst_case(
             controller's model stays nominal).
         space: a `ScenarioSampler` whose initial sampler is a `BoxSampler` (or a
             `FixedState`), with the varied leaves' ranges: the box searched.
-        objective: ``"robustness"`` (minimised) of "from ``requirement_start`` on, ``|e|`` stays
-            below ``tolerance``", or a metric maximised: ``"settling_time"``,
+        objective: ``"robustness"`` (minimised) of "from ``options.requirement_start`` on,
+            ``|e|`` stays below ``options.tolerance``", or a metric maximised: ``"settling_time"``,
             ``"reaching_time"``, ``"ise"``, ``"peak_u"``, ``"chattering"``.
         method: ``"random"``, ``"sobol"``, ``"cmaes"``, ``"gradient"``, ``"hybrid"``, or an
             `AbstractSearch`.
         budget: the rollouts to spend (methods compare at equal cost).
         seed: the seed of the method (the same seed gives the same search).
         batch_size: candidates per batch (CMA-ES's population, gradient starts).
-        t0: start of the horizon.
-        t1: the horizon ``H``.
-        dt: the fixed step.
-        tolerance: the band of ``|e|``.
-        requirement_start: where the requirement's window starts (default ``T1 + T2`` of a
-            PT-NTSMC; required for a controller without a predefined bound, since from ``t0``
-            on the initial error alone falsifies it).
-        solver: the diffrax solver (default Euler).
-        state_bound: the magnitude beyond which a rollout has diverged.
+        options: the rollout of every candidate (`RolloutOptions`; default
+            ``RolloutOptions()``): horizon ``[t0, t1]``, step, solver, the band ``tolerance``
+            of ``|e|``, the divergence bound, and ``requirement_start``, where the
+            requirement's window starts (default ``T1 + T2``, the controller's predefined
+            bound; required for a controller without one, since from ``t0`` on the initial
+            error alone falsifies it).
         chunk_size: candidates per compiled call (default the batch).
         time_limit: stop after this many seconds (after the batch that passes it).
         out: a folder: every batch is stored (resumable) and worst.json, history.csv written.
@@ -379,6 +384,8 @@ def worst_case(
     search_space = SearchSpace.from_sampler(space)
     sampler = space if isinstance(space, ScenarioSampler) else ScenarioSampler(space)
     sampler.check_system(system)
+    if search_space.x0 is not None:  # a fixed state: its components are the plant's
+        search_space = dataclasses.replace(search_space, state_names=tuple(system.state_names))
     if search_space.dims == 0:
         raise ValueError(
             "space is empty: it fixes x0 and varies no leaf, so there is nothing to search"
@@ -389,32 +396,26 @@ def worst_case(
     else:
         check_instance("method", method, AbstractSearch, hint=f"or one of {METHODS}")
         method_name = method.name
-    num_steps = step_count(t0, t1, dt)
-    system.check_rollout(float(dt))
-    check_positive("tolerance", tolerance)
+    options = RolloutOptions() if options is None else options
+    check_instance("options", options, RolloutOptions, hint="e.g. RolloutOptions(dt=1e-3)")
+    num_steps = options.num_steps
+    t0, t1 = options.t0, options.t1
+    system.check_rollout(options.dt)
     bound = predefined_bound(system)
-    if requirement_start is None and bound is None and objective == "robustness":
+    start = options.requirement_start
+    if start is None and bound is None and objective == "robustness":
         raise ValueError(
-            "requirement_start is needed: the controller has no predefined bound T1 + T2 to "
-            "start the requirement's window at (e.g. requirement_start=1.0, the PT-NTSMC's)"
+            "options.requirement_start is needed: the controller has no predefined bound "
+            "T1 + T2 to start the requirement's window at (e.g. "
+            "RolloutOptions(requirement_start=1.0), the PT-NTSMC's)"
         )
-    start = (t0 if bound is None else bound) if requirement_start is None else requirement_start
-    check_real("requirement_start", start)
+    start = (t0 if bound is None else bound) if start is None else start
     if objective == "robustness" and not t0 <= float(start) <= t1:
         raise ValueError(
             f"requirement_start = {start!r} is not allowed: the requirement's window must start "
             f"within the horizon [{t0!r}, {t1!r}] (a longer t1, or an earlier start)"
         )
-    options = RolloutOptions(
-        t0=float(t0),
-        t1=float(t1),
-        dt=float(dt),
-        solver=diffrax.Euler() if solver is None else solver,
-        tolerance=float(tolerance),
-        sliding_tolerance=None,
-        state_bound=float(state_bound),
-        robustness_start=float(start),
-    )
+    options = dataclasses.replace(options, requirement_start=float(start))
     if any(r.name.startswith("plant.") for r in search_space.ranges):
         system = with_nominal_model(system)
     backend = make_backend(devices, workers)
@@ -431,10 +432,10 @@ def worst_case(
         "dt": options.dt,
         "num_steps": num_steps,
         "tolerance": options.tolerance,
-        "requirement_start": options.robustness_start,
+        "requirement_start": options.requirement_start,
         "state_bound": options.state_bound,
         "epsilon": float(epsilon),
-        "system": _describe_system(system),
+        "system": describe_system(system),
     }
     store = None
     if out is not None:
@@ -447,8 +448,6 @@ def worst_case(
         )
 
     evaluation = SweepEvaluation(system=system, options=options, coordinates="state", seeded=False)
-    from ._tune import smooth_surrogate
-
     surrogate = SurrogateEvaluation.of(smooth_surrogate(system, epsilon), search_space, options)
     names = tuple(r.name for r in search_space.ranges)
     runners: dict[str, Runner] = {}

@@ -1,5 +1,7 @@
 """Figures (the only part of ptsmc_jax that imports matplotlib)."""
 
+from ._files import save_figure as save_figure
+from ._paper import save_paper_figures as save_paper_figures
 from ._response import (
     control_plot as control_plot,
     convergence_time_plot as convergence_time_plot,
