@@ -1,6 +1,7 @@
 """The ``ptsmc`` command line: failures are one-line messages with exit code 2, and the help
 does not import the sub-commands (nor JAX through them)."""
 
+import importlib
 import os
 import stat
 import subprocess
@@ -11,7 +12,10 @@ import pytest
 
 import ptsmc_jax as pj
 from ptsmc_jax import cli
-from ptsmc_jax._cli import _reproduce as _cli_reproduce
+from ptsmc_jax._cli import ADVERSARIAL_DEFAULTS, TUNE_DEFAULTS
+
+# The reproduce sub-command's module, by the name the command line holds for it.
+_cli_reproduce = importlib.import_module(cli.COMMANDS["reproduce"][0])
 
 # The cheapest run of each sub-command that gets as far as writing --out.
 REPRODUCE = ["reproduce", "--t1", "0.01", "--dt", "1e-3"]
@@ -79,6 +83,7 @@ def test_a_type_error_that_is_a_bug_keeps_its_traceback(monkeypatch, tmp_path):
         cli.main(["reproduce", "--out", str(tmp_path)])
 
 
+@pytest.mark.slow  # a fresh Python process
 def test_help_imports_no_sub_command():
     code = (
         "import sys\n"
@@ -113,6 +118,7 @@ def test_a_sub_command_registers_only_itself():
     assert set(cli.COMMANDS) <= set(parser.format_help().replace(",", " ").split())
 
 
+@pytest.mark.slow  # a fresh Python process
 def test_the_command_line_draws_with_agg_and_float32_is_not_warned_about(tmp_path):
     # In a fresh process (the backend and jax_enable_x64 are process-global): the command
     # line selects Agg whatever MPLBACKEND says, and --float32 asks for float32, so the
@@ -139,6 +145,7 @@ def test_the_command_line_draws_with_agg_and_float32_is_not_warned_about(tmp_pat
     assert (tmp_path / "summary.json").exists()
 
 
+@pytest.mark.slow  # a fresh Python process each
 @pytest.mark.parametrize("argv", [["--help"], ["sweep", "--help"], ["tune", "--help"]])
 def test_help_does_not_start_jax(argv):
     """``--help`` answers without importing JAX (the package's names load on first use)."""
@@ -158,17 +165,30 @@ def test_help_does_not_start_jax(argv):
     assert "usage: ptsmc" in output
 
 
-def test_tune_help_defaults_are_tune_configs():
-    from ptsmc_jax._cli._tune import TUNE_DEFAULTS
+@pytest.mark.slow  # a fresh Python process
+def test_the_core_and_cli_faces_import_without_jax():
+    """The faces of the two JAX-free layers load the names of modules that import JAX on
+    first use, so importing them (as ``ptsmc --help`` does) imports no JAX."""
+    code = (
+        "import sys\n"
+        "import ptsmc_jax._cli, ptsmc_jax._core\n"
+        "print('jax' in sys.modules)\n"
+        "ptsmc_jax._core.check_positive\n"
+        "print('jax' in sys.modules)\n"
+    )
+    output = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, check=True
+    ).stdout
+    assert output.split() == ["False", "True"]
 
+
+def test_tune_help_defaults_are_tune_configs():
     config = pj.TuneConfig()
     for field, value in TUNE_DEFAULTS.items():
         assert getattr(config, field) == value, field
 
 
 def test_adversarial_help_defaults_are_adversarial_configs():
-    from ptsmc_jax._cli._tune import ADVERSARIAL_DEFAULTS
-
     config = pj.AdversarialConfig()
     for field, value in ADVERSARIAL_DEFAULTS.items():
         assert getattr(config, field) == value, field

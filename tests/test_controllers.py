@@ -1,7 +1,8 @@
 """Every controller: jit, vmap over initial states, and a finite gradient of a rollout loss.
 
-After diffrax's one-test-over-every-solver pattern: the test is parametrised over
-``ptsmc_jax._loop._paper.CONTROLLERS`` so a new controller is covered when it is registered.
+After diffrax's one-test-over-every-solver pattern: the test is parametrised over the
+controller names ``CONTROLLERS`` (``ptsmc_jax._core``) so a new controller is covered when it
+is registered.
 """
 
 import equinox as eqx
@@ -12,8 +13,7 @@ import pytest
 from helpers import tree_isfinite
 
 import ptsmc_jax as pj
-from ptsmc_jax._loop._paper import CONTROLLERS
-from ptsmc_jax._loop._params import get_parameters, parameter_names, with_parameters
+from ptsmc_jax._core import CONTROLLERS
 
 T1, DT = 0.5, 1e-3
 INITIAL_STATES = jnp.array([[0.5, 0.0], [-0.3, 1.0], [1.0, -2.0], [0.0, 0.0]])
@@ -29,7 +29,7 @@ def _batched_loss(system, gain):
     """ISE summed over INITIAL_STATES, as a function of the switching gain."""
 
     def loss(value, x0s):
-        tuned = with_parameters(system, {gain: value})
+        tuned = pj.with_parameters(system, {gain: value})
         simulate = lambda x0: pj.simulate(tuned, x0, t1=T1, dt=DT, throw=False, save_every=None)
         responses = jax.vmap(simulate)(x0s)
         return jnp.sum(responses.metrics.ise), responses
@@ -44,7 +44,7 @@ def controller_rollout(request):
     name = request.param
     system = pj.paper_example(name, "exact")
     gain = _switching_gain(name)
-    value = get_parameters(system)[gain]
+    value = pj.get_parameters(system)[gain]
     loss = _batched_loss(system, gain)
     (total, responses), gradient = jax.jit(jax.value_and_grad(loss, has_aux=True))(
         value, INITIAL_STATES
@@ -55,7 +55,7 @@ def controller_rollout(request):
 def test_jit_vmap_grad_over_every_controller(controller_rollout):
     name, gain, total, responses, gradient = controller_rollout
     batch = INITIAL_STATES.shape[0]
-    assert gain in parameter_names(pj.paper_example(name, "exact"))
+    assert gain in pj.parameter_names(pj.paper_example(name, "exact"))
     assert responses.metrics.ise.shape == (batch,)
     assert responses.states.shape == (batch, 1, 2)
     assert bool(jnp.all(responses.successful)), responses.result
@@ -99,7 +99,7 @@ def test_enn_loop_gradient_finite():
     system = pj.paper_example("ptntsmc", "enn")
 
     def loss(gains, x0s):
-        tuned = with_parameters(system, gains)
+        tuned = pj.with_parameters(system, gains)
         simulate = lambda x0: pj.simulate(tuned, x0, t1=T1, dt=DT, throw=False, save_every=None)
         return jnp.sum(jax.vmap(simulate)(x0s).metrics.ise)
 

@@ -11,8 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from ptsmc_jax._physics._disturbance import (
-    DISTURBANCES,
+from ptsmc_jax import (
     AbstractDisturbance,
     BandLimitedNoise,
     DisturbanceSum,
@@ -20,9 +19,9 @@ from ptsmc_jax._physics._disturbance import (
     RandomPiecewiseConstant,
     SinusoidalDisturbance,
     StepDisturbance,
-    describe_disturbance,
     parse_disturbance,
 )
+from ptsmc_jax._physics import DISTURBANCES, describe_disturbance
 
 X = jnp.array([0.3, -1.2])  # the family depends on t only; any state will do
 TIMES = jnp.linspace(0.0, 10.0, 20001)

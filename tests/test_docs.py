@@ -76,6 +76,7 @@ def _pages(site: Path) -> list[Path]:
     return [page for page in sorted(site.rglob("*.html")) if page.name != "404.html"]
 
 
+@pytest.mark.slow  # builds the site (mkdocs)
 @pytest.mark.parametrize("name", ["theory.html", "equations.html"])
 def test_math_pages_have_rendered_math(site, name):
     text = (site / name).read_text(encoding="utf-8")
@@ -97,6 +98,7 @@ def test_math_pages_have_rendered_math(site, name):
     assert not leftover, f"{name}: unrendered '$' in the text"
 
 
+@pytest.mark.slow  # builds the site (mkdocs)
 def test_katex_is_local_and_referenced_relatively(site):
     needed = {
         "javascripts/katex/katex.min.js",
@@ -130,6 +132,7 @@ def _ids(page: Path, cache: dict[Path, set[str]]) -> set[str]:
     return cache[page]
 
 
+@pytest.mark.slow  # builds the site (mkdocs)
 def test_internal_links_work_from_disk(site):
     """Links between pages end in .html and point at files (never at folders) and at
     anchors that exist."""
@@ -158,6 +161,7 @@ def test_internal_links_work_from_disk(site):
     assert not bad, "\n".join(bad[:20])
 
 
+@pytest.mark.slow  # builds the site (mkdocs)
 def test_theory_is_in_the_navigation(site):
     links = {url for tag, _, url in _links(site / "index.html") if tag == "a"}
     assert "theory.html" in links

@@ -12,7 +12,8 @@ import pytest
 from helpers import tree_allclose, tree_isfinite
 
 import ptsmc_jax as pj
-from ptsmc_jax._loop._paper import CONTROLLERS, default_controller
+from ptsmc_jax._core import CONTROLLERS
+from ptsmc_jax._loop import default_controller
 
 LAW = dict(T=0.5, alpha=1.0, beta=1.0)
 

@@ -50,6 +50,50 @@ def test_metrics_from_saved_signals_equal_online_metrics():
     e = np.asarray(response.tracking_error)
     assert float(online.ise) == pytest.approx(np.trapezoid(e**2, dx=1e-4), rel=1e-10)
     assert float(online.peak_control) == pytest.approx(np.max(np.abs(response.inputs)), rel=0)
+    # Both against every metric computed in plain NumPy from the saved samples (the fold is
+    # shared, so comparing the two alone would not see a bug in it).
+    expected = _numpy_metrics(
+        np.asarray(response.time),
+        e,
+        np.asarray(response.sliding_variable),
+        np.asarray(response.inputs),
+        tolerance=1e-2,
+    )
+    assert 0 < expected["settling_time"] < 0.5 and 0 < expected["reaching_time"] < 0.5
+    assert expected["chattering"] > 0
+    for metrics in (online, offline):
+        for name in ("settling_time", "reaching_time"):  # sample times: exact up to rounding
+            assert float(getattr(metrics, name)) == pytest.approx(expected[name], abs=1e-12), name
+        for name in ("ise", "iae", "itae", "control_effort", "chattering"):  # sums of 5001 terms
+            assert float(getattr(metrics, name)) == pytest.approx(expected[name], rel=1e-10), name
+        assert float(metrics.peak_control) == expected["peak_control"]
+
+
+def _numpy_metrics(time, e, s, u, *, tolerance: float) -> dict[str, float]:
+    """The metrics of `pj.Metrics`' definitions (docs: Theory, the metrics), from the samples
+    alone: a settling (reaching) time is the time of the sample after the last one with
+    ``|e| > tolerance`` (``|s|``), ``t0`` if there is none and ``inf`` if it is the last; the
+    integrals are the trapezoidal rule on the samples; chattering is the total variation of
+    ``u``; the peak is ``max |u|``."""
+
+    def settling(signal) -> float:
+        outside = np.flatnonzero(np.abs(signal) > tolerance)
+        if outside.size == 0:
+            return float(time[0])
+        last = int(outside[-1])
+        return np.inf if last == time.size - 1 else float(time[last + 1])
+
+    dt = float(time[1] - time[0])
+    return {
+        "settling_time": settling(e),
+        "reaching_time": settling(s),
+        "ise": float(np.trapezoid(e**2, dx=dt)),
+        "iae": float(np.trapezoid(np.abs(e), dx=dt)),
+        "itae": float(np.trapezoid(time * np.abs(e), dx=dt)),
+        "control_effort": float(np.trapezoid(u**2, dx=dt)),
+        "chattering": float(np.sum(np.abs(np.diff(u)))),
+        "peak_control": float(np.max(np.abs(u))),
+    }
 
 
 def test_metrics_of_known_signals():

@@ -14,11 +14,11 @@ import pytest
 from jaxtyping import Array, ArrayLike
 
 import ptsmc_jax as pj
-from ptsmc_jax._core._validation import check_nonnegative, check_positive, real_array
-from ptsmc_jax._loop._params import (
+from ptsmc_jax import resolve_lower_bounds
+from ptsmc_jax._core import check_nonnegative, check_positive, real_array
+from ptsmc_jax._loop import (
     controller_name,
     parameter_constraint,
-    resolve_lower_bounds,
     resolve_parameters,
     to_constrained,
     to_unconstrained,

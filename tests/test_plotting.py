@@ -69,6 +69,7 @@ def _texts(ax) -> str:
     return "\n".join(text.get_text() for text in ax.texts)
 
 
+@pytest.mark.slow  # a fresh Python process
 def test_importing_the_library_keeps_the_users_backend():
     # MPLBACKEND=svg selects the (non-interactive, always available) svg backend; importing
     # ptsmc_jax and its figures, and drawing one, must leave it selected.

@@ -14,14 +14,18 @@ import pytest
 from helpers import SHORT_TUNE_CONFIG
 
 import ptsmc_jax as pj
-from ptsmc_jax import cli
+from ptsmc_jax import cli, cvar_weights, risk_value
 from ptsmc_jax._execute import CallbackProgress, read_arrays
-from ptsmc_jax._workflows._risk import cvar_weights, parse_risk, risk_value
-from ptsmc_jax._workflows._tune import (
+from ptsmc_jax._search import FINITE_WORST
+from ptsmc_jax._workflows import (
     TUNE_STATE_FILE,
-    _combine_state_gradients,
+    combine_state_gradients,
+    parse_risk,
     read_history,
+    sample_initial_states,
+    sample_scenarios,
     save_tuning,
+    tuning_scenario_sampler,
 )
 
 CONFIG = dataclasses.replace(SHORT_TUNE_CONFIG, steps=6, heldout_size=8)
@@ -73,11 +77,11 @@ def test_cvar_of_a_known_batch_equals_its_definition():
 def test_cvar_gradient_is_the_weighted_sum_of_the_worst_gradients():
     values = jnp.asarray([1.0, 4.0, 2.0, 3.0])
     gradients = jnp.asarray([[1.0, 0.0], [0.0, 1.0], [2.0, 2.0], [3.0, -1.0]])
-    value, gradient, dropped = _combine_state_gradients(values, gradients, None, 0.5)
+    value, gradient, dropped = combine_state_gradients(values, gradients, None, 0.5)
     assert float(value) == pytest.approx(3.5)  # the mean of 4 and 3
     np.testing.assert_allclose(np.asarray(gradient), [1.5, 0.0])
     assert int(dropped) == 0
-    mean, mean_gradient, _ = _combine_state_gradients(values, gradients, None, 1.0)
+    mean, mean_gradient, _ = combine_state_gradients(values, gradients, None, 1.0)
     assert float(mean) == pytest.approx(2.5)
     np.testing.assert_allclose(np.asarray(mean_gradient), [1.5, 0.5])
 
@@ -111,10 +115,8 @@ def test_scenario_tuning_lowers_the_heldout_scenario_loss(scenario_run):
 
 
 def test_heldout_scenarios_are_not_the_training_ones():
-    from ptsmc_jax._workflows._tune import _as_scenario_sampler, sample_scenarios
-
     system = pj.paper_example()
-    sampler = _as_scenario_sampler(SCENARIOS, CONFIG)
+    sampler = tuning_scenario_sampler(SCENARIOS, CONFIG)
     assert sampler is not None
     train, heldout = sample_scenarios(sampler, CONFIG, system)
     assert train["initial_states"].shape == (CONFIG.batch_size, 2)
@@ -130,10 +132,17 @@ def test_evaluate_gains_of_scenarios_equals_each_scenario_alone():
     states = np.asarray([[0.3, -0.2], [-0.5, 0.1]])
     assert isinstance(system.plant, pj.SingleJointArm)
     masses = np.asarray([0.8, 1.2]) * float(system.plant.mass)
-    batch = pj.evaluate_gains(system, states, parameters={"plant.mass": masses}, t1=0.3, dt=1e-3)
+    batch = pj.evaluate_gains(
+        system,
+        states,
+        parameters={"plant.mass": masses},
+        options=pj.RolloutOptions(t1=0.3, dt=1e-3),
+    )
     for i in range(2):
         alone = pj.set_leaves(system, {"plant.mass": masses[i]})
-        single = pj.evaluate_gains(alone, states[i : i + 1], t1=0.3, dt=1e-3)
+        single = pj.evaluate_gains(
+            alone, states[i : i + 1], options=pj.RolloutOptions(t1=0.3, dt=1e-3)
+        )
         np.testing.assert_allclose(float(batch.loss[i]), float(single.loss[0]), rtol=1e-12)
 
 
@@ -202,10 +211,32 @@ def test_gradient_free_methods_write_the_report_fields_of_gradient_tuning(
 
 
 def test_gradient_free_tuners_record_the_best_loss_so_far(gradient_free_runs):
-    for method, (result, _) in gradient_free_runs.items():
+    for method, (result, out) in gradient_free_runs.items():
         losses = result.history["loss"]
         assert np.all(np.diff(losses) <= 0), method  # the best so far never rises
         assert result.stats["batch_evaluations"] > 0, method
+        # Independently of that bookkeeping: the running minimum of the raw batch losses the
+        # run stored, every evaluation in order (a diverged one, NaN, counts as the worst
+        # finite loss), ends at the reported best, and each row is one of its values ...
+        chunks = sorted((out / "chunks").glob("chunk_*.npz"))
+        raw = np.concatenate([read_arrays(path)["value"] for path in chunks])
+        assert raw.size == result.stats["batch_evaluations"], method
+        running = np.minimum.accumulate(np.where(np.isfinite(raw), raw, FINITE_WORST))
+        assert losses[-1] == running[-1], method
+        assert np.all(np.isin(losses, running)), method
+        if method == "cmaes":  # a row per generation: the best up to its last candidate
+            size = result.config.population_size
+            np.testing.assert_array_equal(losses[:-1], running[size - 1 :: size], err_msg=method)
+        # ... and the best gains recorded with each row give that row's loss again (the mean
+        # J_b of the discontinuous loop over the training states).
+        train, _ = sample_initial_states(result.config)
+        for row, loss in enumerate(losses):
+            gains = {name: float(result.history[name][row]) for name in result.parameters}
+            system = pj.with_parameters(pj.paper_example("ptntsmc"), gains)
+            config = result.config
+            options = pj.RolloutOptions(t1=config.t1, dt=config.dt, tolerance=config.loss.tolerance)
+            again = pj.evaluate_gains(system, train, options=options, loss=config.loss)
+            assert float(np.mean(again.loss)) == pytest.approx(loss, rel=1e-9), (method, row)
 
 
 def test_constraints_hold_for_every_method(gradient_free_runs, scenario_run):

@@ -13,8 +13,9 @@ import numpy as np
 import pytest
 
 import ptsmc_jax as pj
+from ptsmc_jax import leaf_paths, set_leaves
 from ptsmc_jax._execute import CallbackProgress, ChunkStore, decode_float, to_json
-from ptsmc_jax._scenarios._scenario import check_leaf_name, leaf_paths, set_leaves
+from ptsmc_jax._scenarios import check_leaf_name
 from ptsmc_jax.cli import main as cli_main
 
 T1, DT, N, SEED, CHUNK = 0.2, 1e-3, 12, 3, 5
@@ -24,7 +25,9 @@ STATIC = pj.ParameterRange("plant.friction.static", 0.0, 2.0)
 
 
 def _sweep(system, sampler, **kwargs):
-    options: dict[str, Any] = dict(n=N, seed=SEED, t1=T1, dt=DT, chunk_size=CHUNK, progress=False)
+    options: dict[str, Any] = dict(
+        n=N, seed=SEED, options=pj.RolloutOptions(t1=T1, dt=DT), chunk_size=CHUNK, progress=False
+    )
     return pj.sweep(system, sampler, **(options | kwargs))
 
 
@@ -144,9 +147,9 @@ def test_grid_design_orders_cells_and_repeats():
 def test_parameter_streams_are_independent_of_the_initial_states():
     scenarios = pj.ScenarioSampler(BOX, pj.ParameterSampler((MASS,)))
     drawn = scenarios.sample(0, np.arange(200), 200)
-    np.testing.assert_array_equal(drawn.points, BOX.sample(0, np.arange(200), 200))
-    u = (drawn.parameters["plant.mass"] - 1.0) / 1.5
-    assert abs(np.corrcoef(u, (drawn.points[:, 0] + 0.5))[0, 1]) < 0.2
+    np.testing.assert_array_equal(drawn.initial_state, BOX.sample(0, np.arange(200), 200))
+    u = (drawn.leaves["plant.mass"] - 1.0) / 1.5
+    assert abs(np.corrcoef(u, (drawn.initial_state[:, 0] + 0.5))[0, 1]) < 0.2
 
 
 # ------------------------------------------------------------------------------------ sweeps

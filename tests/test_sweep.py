@@ -19,10 +19,10 @@ import numpy as np
 import pytest
 
 import ptsmc_jax as pj
+from ptsmc_jax import with_parameters
 from ptsmc_jax._execute import ChunkStore, to_json
-from ptsmc_jax._loop._params import with_parameters
-from ptsmc_jax._scenarios._samplers import make_sampler, uniform_samples
-from ptsmc_jax._workflows import _sweep
+from ptsmc_jax._scenarios import make_sampler, uniform_samples
+from ptsmc_jax._workflows import CSV_COLUMNS, read_csv
 from ptsmc_jax.cli import main as cli_main
 
 T1, DT, N, SEED, CHUNK = 0.25, 1e-3, 24, 7, 10
@@ -33,7 +33,9 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 def _run_sweep(system, **kwargs):
-    options: dict[str, Any] = dict(n=N, seed=SEED, t1=T1, dt=DT, chunk_size=CHUNK, progress=False)
+    options: dict[str, Any] = dict(
+        n=N, seed=SEED, options=pj.RolloutOptions(t1=T1, dt=DT), chunk_size=CHUNK, progress=False
+    )
     return pj.sweep(system, SAMPLER, **(options | kwargs))
 
 
@@ -201,7 +203,8 @@ _WORKER = textwrap.dedent(
     sampler = pj.LogRadiusSampler(radius_min=config["radius"][0], radius_max=config["radius"][1])
     result = pj.sweep(
         pj.paper_example("ptntsmc", "exact"), sampler, n=config["n"], seed=config["seed"],
-        t1=config["t1"], dt=config["dt"], chunk_size=config["chunk"], progress=False,
+        options=pj.RolloutOptions(t1=config["t1"], dt=config["dt"]), chunk_size=config["chunk"],
+        progress=False,
         out=config.get("out"),
     )
     print(json.dumps({"devices": result.meta["device_count"],
@@ -240,6 +243,7 @@ def _finish(process: subprocess.Popen) -> dict:
     return json.loads(stdout.strip().splitlines()[-1])
 
 
+@pytest.mark.slow  # a fresh Python process with four host devices (XLA_FLAGS)
 def test_sharded_over_four_devices_equals_one_device(exact_sweep, tmp_path):
     # The flag must be set before jax is imported, hence a fresh process.
     flags = {"XLA_FLAGS": "--xla_force_host_platform_device_count=4"}
@@ -251,6 +255,7 @@ def test_sharded_over_four_devices_equals_one_device(exact_sweep, tmp_path):
     _same(sharded, exact_sweep)
 
 
+@pytest.mark.slow  # two fresh Python processes
 def test_two_processes_through_jax_distributed(exact_sweep, tmp_path):
     with socket.socket() as probe:
         probe.bind(("127.0.0.1", 0))
@@ -264,6 +269,7 @@ def test_two_processes_through_jax_distributed(exact_sweep, tmp_path):
     _same(distributed, exact_sweep)
 
 
+@pytest.mark.slow  # worker processes
 @pytest.mark.skipif(not hasattr(os, "sched_setaffinity"), reason="workers pin CPUs (Linux)")
 def test_worker_processes_equal_one_process(exact_system, exact_sweep, tmp_path):
     workers = min(2, len(os.sched_getaffinity(0)))
@@ -292,8 +298,7 @@ def test_unstable_configuration_is_flagged_not_nan(exact_system):
         pj.LogRadiusSampler(radius_min=1e-1, radius_max=1e4),
         n=16,
         seed=0,
-        t1=0.5,
-        dt=0.05,
+        options=pj.RolloutOptions(t1=0.5, dt=0.05),
         chunk_size=16,
         progress=False,
     )
@@ -313,9 +318,9 @@ def test_unstable_configuration_is_flagged_not_nan(exact_system):
 def test_csv_and_meta_round_trip(paper_sweep):
     out, result = paper_sweep
     header = (out / "results.csv").read_text().splitlines()[0]
-    assert header == ",".join(_sweep.CSV_COLUMNS)
+    assert header == ",".join(CSV_COLUMNS)
     assert header == "x1_0,x2_0,e0,edot0,settling_time,reaching_time,ise,peak_u,chattering,diverged"
-    columns = _sweep.read_csv(out / "results.csv")
+    columns = read_csv(out / "results.csv")
     for name, values in result.columns().items():
         np.testing.assert_array_equal(columns[name], values, err_msg=name)
     loaded = pj.load_sweep(out)

@@ -19,20 +19,16 @@ import pytest
 from helpers import SHORT_TUNE_CONFIG
 
 import ptsmc_jax as pj
-from ptsmc_jax import cli
-from ptsmc_jax._loop._params import get_parameters, load_parameters, with_parameters
-from ptsmc_jax._workflows._tune import (
-    _loss_and_gradient,
-    _loss_value,
-    _RolloutSpec,
+from ptsmc_jax import cli, get_parameters, load_parameters, resolve_lower_bounds, with_parameters
+from ptsmc_jax._loop import resolve_parameters, to_constrained, to_unconstrained
+from ptsmc_jax._workflows import (
+    TuningRolloutSpec,
     checkpoint_block,
     read_history,
-    resolve_lower_bounds,
-    resolve_parameters,
     sample_initial_states,
     save_tuning,
-    to_constrained,
-    to_unconstrained,
+    tuning_loss_and_gradient,
+    tuning_loss_value,
 )
 
 CONFIG = SHORT_TUNE_CONFIG
@@ -43,12 +39,12 @@ def result() -> pj.TuneResult:
     return pj.tune("ptntsmc", config=CONFIG)
 
 
-def _spec(system, gradient: str) -> _RolloutSpec:
+def _spec(system, gradient: str) -> TuningRolloutSpec:
     names = resolve_parameters(system, None)
     steps = round(CONFIG.t1 / CONFIG.dt)
     block = checkpoint_block(steps)
     bounds = tuple(resolve_lower_bounds(system, names, None).items())
-    return _RolloutSpec(
+    return TuningRolloutSpec(
         names, CONFIG.t1, CONFIG.dt, CONFIG.loss, gradient, block, 100.0, lower_bounds=bounds
     )
 
@@ -63,8 +59,8 @@ def test_gradient_matches_central_finite_differences(result):
     u0 = to_unconstrained(system, spec.names, values, dict(spec.lower_bounds))
     states, _ = sample_initial_states(CONFIG)
     epsilon, smoothing = jnp.asarray(0.1), jnp.asarray(0.025)
-    _, reverse, dropped = _loss_and_gradient(u0, epsilon, smoothing, system, states, spec)
-    _, forward, _ = _loss_and_gradient(
+    _, reverse, dropped = tuning_loss_and_gradient(u0, epsilon, smoothing, system, states, spec)
+    _, forward, _ = tuning_loss_and_gradient(
         u0, epsilon, smoothing, system, states, spec._replace(gradient="forward")
     )
     assert int(dropped) == 0
@@ -73,8 +69,8 @@ def test_gradient_matches_central_finite_differences(result):
     central = np.array(
         [
             (
-                float(_loss_value(u0 + h * e, epsilon, smoothing, system, states, spec))
-                - float(_loss_value(u0 - h * e, epsilon, smoothing, system, states, spec))
+                float(tuning_loss_value(u0 + h * e, epsilon, smoothing, system, states, spec))
+                - float(tuning_loss_value(u0 - h * e, epsilon, smoothing, system, states, spec))
             )
             / (2 * h)
             for e in basis
@@ -379,18 +375,20 @@ def test_interrupted_tuning_resumes_to_the_uninterrupted_result(result, tmp_path
         pj.tune("ptntsmc", config=other, resume=tmp_path)
 
 
+@pytest.mark.slow  # a fresh Python process
 @pytest.mark.skipif(
     not hasattr(os, "sched_setaffinity"), reason="--cpus uses os.sched_setaffinity (Linux)"
 )
 def test_cpus_restricts_the_process_affinity():
     code = (
-        "import os; from ptsmc_jax._cli._tune import restrict_cpus; restrict_cpus(1); "
+        "import os; from ptsmc_jax._cli import restrict_cpus; restrict_cpus(1); "
         "print(len(os.sched_getaffinity(0)))"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "1"
 
 
+@pytest.mark.slow  # worker processes
 @pytest.mark.skipif(
     not hasattr(os, "sched_setaffinity"), reason="workers pin CPUs with os.sched_setaffinity"
 )

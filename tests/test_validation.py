@@ -18,17 +18,17 @@ import numpy as np
 import pytest
 
 import ptsmc_jax as pj
-from ptsmc_jax._core._validation import warn_if_implicit_float32
-from ptsmc_jax._loop._params import (
+from ptsmc_jax import (
     get_parameters,
     load_parameters,
     parameter_names,
     save_parameters,
     with_parameters,
 )
-from ptsmc_jax._physics._functions import switching_exponent
+from ptsmc_jax._core import warn_if_implicit_float32
+from ptsmc_jax._physics import switching_exponent
 from ptsmc_jax._reproduce import ReproduceConfig
-from ptsmc_jax._scenarios._samplers import make_sampler
+from ptsmc_jax._scenarios import make_sampler
 
 LAW = dict(T=1.0, eta=0.2, alpha=1.0, beta=1.0)
 
@@ -414,7 +414,7 @@ def test_sweep_rejects_a_sampler_name_and_a_bad_dtype(system):
     with pytest.raises(TypeError, match=r"sampler = 'box' .*instance of AbstractSampler"):
         pj.sweep(system, _untyped("box"), n=4)
     with pytest.raises(ValueError, match=r"dtype = 'foo' is not allowed"):
-        pj.sweep(system, n=4, dtype="foo", t1=0.01)
+        pj.sweep(system, n=4, dtype="foo", options=pj.RolloutOptions(t1=0.01, dt=1e-3))
     cases: list[tuple[dict[str, Any], str]] = [
         (dict(n=0), r"n = 0 is not allowed: n must be >= 1"),
         (dict(n=4, chunk_size=2.5), r"chunk_size = 2\.5 .*must be an integer"),
@@ -422,7 +422,7 @@ def test_sweep_rejects_a_sampler_name_and_a_bad_dtype(system):
     ]
     for options, pattern in cases:
         with pytest.raises(ValueError, match=pattern):
-            pj.sweep(system, t1=0.01, **options)
+            pj.sweep(system, options=pj.RolloutOptions(t1=0.01, dt=1e-3), **options)
 
 
 def test_reproduce_refuses_a_horizon_its_figures_cannot_sample(tmp_path, capsys):
@@ -552,7 +552,9 @@ def test_a_function_plant_needs_callables():
         )
 
 
-SHORT: dict[str, Any] = dict(n=2, chunk_size=2, t1=0.02, dt=1e-3, progress=False)
+SHORT: dict[str, Any] = dict(
+    n=2, chunk_size=2, options=pj.RolloutOptions(t1=0.02, dt=1e-3), progress=False
+)
 
 
 # Found by an API audit (session 5): sweep devices, samplers, TuneConfig/tune, the parameter
@@ -584,7 +586,14 @@ def test_sweep_refuses_a_device_given_twice(system):
     # (it used to give the second chunk's metrics to both chunks)
     device = jax.devices()[0]
     with pytest.raises(ValueError, match="devices must be distinct"):
-        pj.sweep(system, devices=[device, device], n=4, chunk_size=2, t1=0.02, progress=False)
+        pj.sweep(
+            system,
+            devices=[device, device],
+            n=4,
+            chunk_size=2,
+            options=pj.RolloutOptions(t1=0.02, dt=1e-3),
+            progress=False,
+        )
 
 
 def test_sweep_accepts_a_device_list_and_a_tuple(system):
@@ -719,8 +728,8 @@ TINY = pj.TuneConfig(steps=0, batch_size=1, heldout_size=1, t1=0.01, dt=1e-3)
     ],
 )
 def test_tune_checks_its_functions_up_front(monkeypatch, keyword, value, message):
-    # Refused before any rollout: paper_example is never built.
-    monkeypatch.setattr(pj._tune, "paper_example", None)  # pyright: ignore[reportAttributeAccessIssue]
+    # Refused before any rollout: paper_example is never built (where `tune` looks it up).
+    monkeypatch.setattr(sys.modules[pj.tune.__module__], "paper_example", None)
     with pytest.raises(TypeError, match=message):
         pj.tune("ptntsmc", config=TINY, **{keyword: value})
 
@@ -842,6 +851,7 @@ def _run_without_x64(code: str) -> subprocess.CompletedProcess:
     )
 
 
+@pytest.mark.slow  # a fresh Python process
 def test_implicit_float32_warns_once_naming_jax_enable_x64():
     completed = _run_without_x64(
         """
@@ -874,6 +884,7 @@ def test_no_float32_warning_with_x64():
         warn_if_implicit_float32()
 
 
+@pytest.mark.slow  # a fresh Python process each
 @pytest.mark.parametrize(
     "build_with, run_with, stale, default",
     [(False, True, "float32", "float64"), (True, False, "float64", "float32")],

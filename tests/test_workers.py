@@ -1,4 +1,4 @@
-"""Worker processes pinned to one CPU each (`ptsmc_jax._execute._workers.CpuWorkers`)."""
+"""Worker processes pinned to one CPU each (`CpuWorkers` of ``ptsmc_jax._execute``)."""
 
 import math
 import operator
@@ -7,7 +7,7 @@ import os
 import numpy as np
 import pytest
 
-from ptsmc_jax._execute._workers import CpuWorkers, Stored, check_workers, split
+from ptsmc_jax._execute import CpuWorkers, Stored, check_workers, split
 
 pytestmark = pytest.mark.skipif(
     not hasattr(os, "sched_setaffinity"), reason="CPU pinning needs os.sched_setaffinity (Linux)"
@@ -15,6 +15,7 @@ pytestmark = pytest.mark.skipif(
 WORKERS = min(2, len(os.sched_getaffinity(0))) if hasattr(os, "sched_getaffinity") else 1
 
 
+@pytest.mark.slow  # worker processes
 def test_workers_run_their_share_on_their_own_cpu_and_report_failures():
     with CpuWorkers(WORKERS) as workers:
         assert len(workers) == WORKERS
@@ -44,6 +45,7 @@ def _float_dtype() -> str:
     return str(jnp.asarray(1.0).dtype)
 
 
+@pytest.mark.slow  # worker processes
 def test_unpinned_float32_workers_import_what_the_parent_imports(tmp_path, monkeypatch):
     # A module the parent can import only through its sys.path (as a benchmark's helper
     # beside its script): the workers start with the parent's sys.path.

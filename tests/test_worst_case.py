@@ -10,10 +10,9 @@ import numpy as np
 import pytest
 
 import ptsmc_jax as pj
-from ptsmc_jax import _search
 from ptsmc_jax._execute import ChunkStore
-from ptsmc_jax._loop._closed_loop import Observation
-from ptsmc_jax._workflows._worst_case import SurrogateEvaluation
+from ptsmc_jax._search import run_search
+from ptsmc_jax._workflows import SurrogateEvaluation
 from ptsmc_jax.cli import main as cli_main
 
 LAW = dict(T=0.5, eta=0.2, alpha=1.0, beta=1.0)
@@ -31,7 +30,7 @@ def _law_settling_times(z0):
     def one(z):
         def observe(t, y):
             zero = jnp.zeros_like(y)
-            return Observation(zero, y, zero, y, zero, zero)
+            return pj.Observation(zero, y, zero, y, zero, zero)
 
         rollout = pj.integrate(
             lambda t, y, args: -pj.predefined_time_law(y, **LAW),
@@ -58,7 +57,7 @@ def test_pure_law_worst_settling_time_is_the_end_of_the_interval():
         times = np.asarray(_law_settling_times(jnp.asarray(z0)))
         return {"badness": times, "value": times}
 
-    run = _search.run_search(pj.CMAES(population_size=8, sigma=0.3), evaluate, dims=1, budget=160)
+    run = run_search(pj.CMAES(population_size=8, sigma=0.3), evaluate, dims=1, budget=160)
     worst = int(np.argmax(run.badness))
     assert run.candidates[worst, 0] > 0.98  # the end of the interval
     closed = lambda z: float(pj.predefined_time_settling_time(z, **LAW))
@@ -79,14 +78,15 @@ def test_linear_smc_worst_is_at_the_largest_radius(linear):
     """The linear SMC settles later the further it starts: over a box of initial errors the
     search's worst settling time is as bad as an exhaustive grid's, on the box's boundary."""
     box = pj.BoxSampler(x1_range=(-2.0, 2.0), x2_range=(-2.0, 2.0))
-    kwargs: dict[str, Any] = dict(t1=1.2, dt=DT, objective="settling_time", batch_size=16)
+    kwargs: dict[str, Any] = dict(
+        options=pj.RolloutOptions(t1=1.2, dt=DT), objective="settling_time", batch_size=16
+    )
     found = pj.worst_case(linear, box, method="cmaes", budget=96, **kwargs)
     grid = pj.sweep(
         linear,
         pj.GridSampler(x1_range=(-2.0, 2.0), x2_range=(-2.0, 2.0)),
         n=121,
-        t1=1.2,
-        dt=DT,
+        options=pj.RolloutOptions(t1=1.2, dt=DT),
         progress=False,
     )
     assert np.all(np.isfinite(grid.settling_time))
@@ -99,7 +99,14 @@ def test_linear_smc_worst_is_at_the_largest_radius(linear):
 def test_a_box_with_a_diverging_state_is_found_to_diverge():
     exact = pj.paper_example("ptntsmc", "exact")
     box = pj.BoxSampler(x1_range=(-1e3, 1e3), x2_range=(-1e3, 1e3))
-    found = pj.worst_case(exact, box, method="random", budget=16, batch_size=16, t1=1.5, dt=0.05)
+    found = pj.worst_case(
+        exact,
+        box,
+        method="random",
+        budget=16,
+        batch_size=16,
+        options=pj.RolloutOptions(t1=1.5, dt=0.05),
+    )
     assert found.diverged and found.falsified is True
     assert found.value == -np.inf  # the robustness of a diverged trajectory
 
@@ -113,14 +120,10 @@ def test_surrogate_gradient_matches_finite_differences():
         pj.BoxSampler(x1_range=(-1.0, 1.0), x2_range=(-1.0, 1.0)),
         pj.ParameterSampler((pj.ParameterRange("plant.mass", 1.0, 2.0),)),
     )
-    from ptsmc_jax._workflows._sweep import RolloutOptions
-    from ptsmc_jax._workflows._tune import smooth_surrogate
-    from ptsmc_jax._workflows._worst_case import SearchSpace
-
-    options = RolloutOptions(0.0, 0.3, DT, pj_euler(), BAND, None, 1e8, 0.1)
+    options = pj.RolloutOptions(0.0, 0.3, DT, pj_euler(), BAND, None, 1e8, 0.1)
     surrogate = SurrogateEvaluation.of(
-        smooth_surrogate(pj.with_nominal_model(exact), 0.05),
-        SearchSpace.from_sampler(space),
+        pj.smooth_surrogate(pj.with_nominal_model(exact), 0.05),
+        pj.SearchSpace.from_sampler(space),
         options,
         temperature=1e-2,
     )
@@ -149,7 +152,9 @@ SPACE = pj.ScenarioSampler(
     pj.BoxSampler(x1_range=(-3.0, 3.0), x2_range=(-6.0, 6.0)),
     pj.ParameterSampler((pj.ParameterRange("plant.mass", 1.05, 1.95),)),
 )
-SEARCH: dict[str, Any] = dict(budget=48, batch_size=16, t1=1.2, dt=DT, seed=3)
+SEARCH: dict[str, Any] = dict(
+    budget=48, batch_size=16, options=pj.RolloutOptions(t1=1.2, dt=DT), seed=3
+)
 
 
 @pytest.fixture(scope="module")
@@ -172,17 +177,16 @@ def test_same_seed_same_search_and_files(enn, hybrid):
     history = (out / "history.csv").read_text().splitlines()
     assert history[0] == "evaluations,wall_time_s,best_value" and len(history) > 2
     # the reported value is the discontinuous loop's, at the reported scenario
-    scenario = dict(report["scenario"])
-    x0 = (scenario.pop("x1_0"), scenario.pop("x2_0"))
+    x0, scenario = pj.scenario_from_record(report["scenario"], enn.state_names)
     loop = pj.set_leaves(pj.with_nominal_model(enn), scenario)
-    response = pj.simulate(loop, x0, t1=SEARCH["t1"], dt=DT, save_every=1, throw=False)
+    response = pj.simulate(loop, x0, t1=SEARCH["options"].t1, dt=DT, save_every=1, throw=False)
     metrics = pj.metrics_from_signals(
         response.time,
         response.tracking_error,
         response.sliding_variable,
         response.inputs,
         tolerance=BAND,
-        robustness_start=1.0,
+        requirement_start=1.0,
     )
     np.testing.assert_allclose(float(metrics.robustness), report["value"], rtol=0, atol=1e-12)
 
@@ -227,7 +231,7 @@ def test_online_robustness_equals_rtamt_on_saved_trajectories(enn):
             response.sliding_variable,
             response.inputs,
             tolerance=BAND,
-            robustness_start=start,
+            requirement_start=start,
         ).robustness
         spec = rtamt.StlDiscreteTimeSpecification()
         spec.declare_var("e", "float")
@@ -245,7 +249,7 @@ def test_online_robustness_equals_rtamt_on_saved_trajectories(enn):
             dt=DT,
             save_every=None,
             tolerance=BAND,
-            robustness_start=start,
+            requirement_start=start,
         )
         np.testing.assert_allclose(float(rollout.metrics.robustness), float(online), atol=1e-15)
 
