@@ -322,11 +322,12 @@ class Workers(AbstractBackend):
 
 
 def make_backend(
-    devices: Sequence[Any] | None = None, workers: int | None = None
+    devices: "Sequence[Any] | Devices | None" = None, workers: "int | Workers | None" = None
 ) -> AbstractBackend:
-    """`Workers` for ``workers``, else `Devices` (``devices``, default all); not both."""
+    """`Workers` for ``workers`` (a count, or a `Workers` as given), else `Devices`
+    (``devices``: a list of devices, default all, or a `Devices` as given); not both."""
     if workers is not None:
         if devices is not None:
             raise ValueError("devices and workers are not allowed together: give one of them")
-        return Workers(workers)
-    return Devices(devices)
+        return workers if isinstance(workers, Workers) else Workers(workers)
+    return devices if isinstance(devices, Devices) else Devices(devices)

@@ -36,6 +36,8 @@ from .._execute import (
     AbstractEvaluation,
     AbstractProgress,
     ChunkStore,
+    Devices,
+    Workers,
     as_progress,
     atomic_write,
     execute,
@@ -254,10 +256,10 @@ def sweep(
     dtype: Any = None,
     chunk_size: int = 4096,
     out: str | Path | None = None,
-    devices: Sequence[Any] | None = None,
+    devices: Sequence[Any] | Devices | None = None,
     progress: bool | AbstractProgress = True,
     config: Mapping[str, Any] | None = None,
-    workers: int | None = None,
+    workers: int | Workers | None = None,
 ) -> SweepResult:
     """Simulate ``system`` over ``n`` scenarios and return their metrics.
 
@@ -283,13 +285,15 @@ def sweep(
             the end, ``results.csv``, ``results.npz`` and ``meta.json``. A sweep restarted
             with the same ``out`` and configuration continues from the chunks it finds (a
             different configuration raises ``ValueError`` naming what differs).
-        devices: the devices to spread chunks over (default: all devices of all processes).
+        devices: the devices to spread chunks over (default: all devices of all processes),
+            or a `Devices` backend.
         progress: ``True`` for a tqdm bar, ``False`` for none, or an `AbstractProgress`
             (e.g. `CallbackProgress`).
         config: extra JSON-able data recorded in meta.json (e.g. the command line).
-        workers: compute the chunks in that many worker processes pinned to one CPU each
-            instead of on ``devices``: the same results bit for bit, faster on a CPU
-            (docs/sweeps.md, "Several CPUs"). Not with several JAX processes.
+        workers: compute the chunks in that many worker processes pinned to one CPU each (or
+            in the processes of a `Workers` backend) instead of on ``devices``: the same
+            results bit for bit, faster on a CPU (docs/sweeps.md, "Several CPUs"). Not with
+            several JAX processes.
 
     Returns:
         A `SweepResult`: per scenario its initial state and error, varied leaves, metrics
