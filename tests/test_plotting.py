@@ -18,7 +18,6 @@ from matplotlib.collections import PathCollection, PolyCollection
 
 import ptsmc_jax as pj
 from ptsmc_jax import plotting
-from ptsmc_jax.plotting import _sweep as sweep_plots
 
 SUCCESSFUL = int(pj.RolloutResult.successful._value)
 NONFINITE = int(pj.RolloutResult.nonfinite._value)
@@ -87,7 +86,7 @@ def test_importing_the_library_keeps_the_users_backend():
 
 
 def test_many_states_are_drawn_as_a_density(ax):
-    many = _sweep_result(sweep_plots.DENSITY_THRESHOLD + 1000)
+    many = _sweep_result(plotting.DENSITY_THRESHOLD + 1000)
     handle = plotting.settling_time_plot(many, ax=ax)
     assert isinstance(handle, PolyCollection)  # hexagonal bins, not one marker per state
     assert not isinstance(handle, PathCollection)
@@ -110,7 +109,7 @@ def test_initial_error_axis_has_units(ax):
 
 def test_title_names_n_sampler_and_band(tmp_path):
     result = _sweep_result(123)
-    title = sweep_plots.sweep_title(result)
+    title = plotting.sweep_title(result)
     assert "N = 123 states" in title
     assert "box sampler" in title
     assert "0.01 rad" in title

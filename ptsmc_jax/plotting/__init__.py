@@ -11,10 +11,12 @@ from ._response import (
     weights_plot as weights_plot,
 )
 from ._sweep import (
+    DENSITY_THRESHOLD as DENSITY_THRESHOLD,
     save_sweep_figures as save_sweep_figures,
     settling_time_histogram as settling_time_histogram,
     settling_time_plot as settling_time_plot,
     sliding_phase_settling_plot as sliding_phase_settling_plot,
+    sweep_title as sweep_title,
 )
 from ._tune import (
     tuning_history_figure as tuning_history_figure,
