@@ -115,6 +115,9 @@ class TaliroProblem:
             )
 
         self.trace_of = run
+        # the toolkit's record of a scenario, as worst.json holds it (x1_0, x2_0)
+        self.scenario_record = lambda x0: pt.scenario_record(system.state_names, x0, {})
+        self.state_of = lambda record: pt.scenario_from_record(record, system.state_names)[0]
 
         @staliro.model
         def model(inputs: staliro.Inputs) -> Any:
@@ -171,7 +174,7 @@ class TaliroProblem:
             "wall_s": wall,
             "stopped_by": stopped,
             "best": float(best[-1]),
-            "scenario": {"x1_0": float(records[i, 2]), "x2_0": float(records[i, 3])},
+            "scenario": self.scenario_record(records[i, 2:4]),
             "history": {"wall_time_s": records[:, 0].tolist(), "best_value": best.tolist()},
         }
 
@@ -372,7 +375,7 @@ def main(argv: list[str] | None = None) -> int:
     target = min(r["best"] for r in taliro_rows)
     taliro_time = min(_time_to(r, target) for r in taliro_rows)
     for row in rows:
-        row["rtamt"] = taliro.robustness((row["scenario"]["x1_0"], row["scenario"]["x2_0"]))
+        row["rtamt"] = taliro.robustness(tuple(taliro.state_of(row["scenario"])))
         row["time_to_own_best_s"] = _time_to(row, row["best"])
         row["time_to_target_s"] = _time_to(row, target)
         t = row["time_to_target_s"]
