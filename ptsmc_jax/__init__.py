@@ -19,6 +19,7 @@ if TYPE_CHECKING:
         NoProgress as NoProgress,
         TextProgress as TextProgress,
         Workers as Workers,
+        enable_compilation_cache as enable_compilation_cache,
     )
     from ._loop._closed_loop import (
         ClosedLoop as ClosedLoop,

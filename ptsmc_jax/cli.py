@@ -17,6 +17,7 @@ import warnings
 from collections.abc import Sequence
 
 from ._cli._format import HelpFormatter as HelpFormatter
+from ._core._names import CACHE_VARIABLE
 
 #: Sub-command -> (its module, the one-line help ``ptsmc --help`` lists).
 COMMANDS: dict[str, tuple[str, str]] = {
@@ -56,6 +57,13 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     for name, (module, help_text) in COMMANDS.items():
         if command is None or name == command:
             importlib.import_module(module).register(subparsers)
+            subparsers.choices[name].add_argument(
+                "--no-cache",
+                action="store_true",
+                help="compile every program anew: do not use the persistent compilation cache "
+                f"(the per-user cache folder, or ${CACHE_VARIABLE}; {CACHE_VARIABLE}=off "
+                "turns it off too)",
+            )
         else:
             subparsers.add_parser(name, help=help_text)
     return parser
@@ -92,6 +100,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser(_command_in(argv))
     args = parser.parse_args(argv)
     _select_file_backend()
+    if not args.no_cache:
+        from ._execute import enable_compilation_cache
+
+        enable_compilation_cache()
     try:
         with warnings.catch_warnings():
             if getattr(args, "float32", False):  # asked for: no warning that it is float32

@@ -9,9 +9,15 @@ float64 (or from an integer to a float) inside the package is an error rather th
 change of precision.
 """
 
+import os
+
 import jax
 import jax.random as jr
 import pytest
+
+# The command line turns JAX's persistent compilation cache on (in the user's cache folder):
+# not in the tests, which run it in this process and in processes they start.
+os.environ["PTSMC_JAX_CACHE_DIR"] = "off"
 
 jax.config.update("jax_enable_x64", True)
 jax.config.update("jax_numpy_dtype_promotion", "strict")

@@ -10,3 +10,6 @@ SAMPLER_NAMES: tuple[str, ...] = ("box", "grid", "log-radius")
 SEARCH_METHODS: tuple[str, ...] = ("random", "sobol", "cmaes", "gradient", "hybrid")
 #: The tuners of ``ptsmc tune --method`` (`ptsmc_jax.TuneConfig.method`).
 TUNE_METHODS: tuple[str, ...] = ("gradient", "cmaes", "nelder-mead")
+#: The environment variable that moves the persistent compilation cache (a folder) or turns it
+#: off (``off``); `ptsmc_jax._execute.enable_compilation_cache` reads it.
+CACHE_VARIABLE: str = "PTSMC_JAX_CACHE_DIR"

@@ -10,6 +10,10 @@ from ._backend import (
     check_devices as check_devices,
     make_backend as make_backend,
 )
+from ._cache import (
+    cache_directory as cache_directory,
+    enable_compilation_cache as enable_compilation_cache,
+)
 from ._encode import (
     decode_float as decode_float,
     dumps as dumps,

@@ -2,7 +2,9 @@
 
 import diffrax
 import equinox as eqx
+import jax
 import jax.numpy as jnp
+from jax.core import Tracer
 from jaxtyping import Array, Float
 
 from .._core._custom_types import BoxCorner
@@ -157,7 +159,7 @@ def simulate(
     check_instance("system", system, ClosedLoop, hint='e.g. paper_example("ptntsmc")')
     warn_if_implicit_float32()
     check_float_dtype("system", system)  # built before jax_enable_x64 changed?
-    check_state("x0", x0, (2,))
+    check_state("x0", x0, (len(system.state_names),))
     system.controller.check_scalar_gains()  # here, outside jit, the message shows the values
     step_count(t0, t1, dt)  # t0, t1, dt: finite real numbers, dt > 0, (t1 - t0) / dt steps
     system.check_rollout(float(dt))  # a sample period must be a multiple of dt
@@ -165,7 +167,12 @@ def simulate(
     check_instance(
         "solver", solver, diffrax.AbstractSolver, hint="e.g. diffrax.Euler() or diffrax.Heun()"
     )
-    return _simulate(
+    # Outside a trace the divergence check runs here, on the host, after the rollout: the
+    # in-graph check (`eqx.error_if`) is a host callback, and a program with one is not kept
+    # by JAX's persistent compilation cache. Inside a trace (the caller's jit or vmap) only
+    # the in-graph check can raise.
+    traced = any(isinstance(leaf, Tracer) for leaf in jax.tree.leaves((system, x0)))
+    response = _simulate(
         system,
         jnp.asarray(x0, dtype=float),
         float(t0),
@@ -178,5 +185,9 @@ def simulate(
         float(state_bound),
         None if requirement_start is None else float(requirement_start),
         checkpoint,
-        throw,
+        throw and traced,
     )
+    if throw and not traced and response.result != RolloutResult.successful:
+        message = RolloutResult[response.result]
+        raise eqx.EquinoxRuntimeError(f"simulate: {message} (throw=False returns the response)")
+    return response
