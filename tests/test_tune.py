@@ -231,7 +231,7 @@ def test_bad_input_raises_clear_errors(tmp_path, capsys):
         (dict(evaluation_dt=3e-4), r"evaluation_dt = 0\.0003 .*\(evaluation_t1 - t0\)"),
         (dict(evaluation_t1=-1.0), r"evaluation_t1 = -1\.0 .*greater than t0"),
         (dict(parameters="eta1"), r"parameters = 'eta1' .*list of parameter names"),
-        (dict(initial_box=5), r"initial_box = 5 .*\(\(x1_lo, x2_lo\), \(x1_hi, x2_hi\)\)"),
+        (dict(initial_box=5), r"initial_box = 5 .*\(\(x1_lo, x2_lo, ...\), \(x1_hi, x2_hi, ...\)\)"),
         (dict(chunk_size=100), r"chunk_size = 100 .*at most the batch size, batch_size = 8"),
         (dict(loss=5), r"loss = 5 .*TuningLoss"),
     ],
