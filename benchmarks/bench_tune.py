@@ -58,12 +58,8 @@ def _setup(args):
         resolve_parameters,
         to_unconstrained,
     )
-    from ptsmc_jax._workflows._tune import (
-        _RolloutSpec,
-        checkpoint_block,
-        sample_initial_states,
-        step_count,
-    )
+    from ptsmc_jax._workflows._tune_batches import sample_initial_states
+    from ptsmc_jax._workflows._tuning_loss import _RolloutSpec, checkpoint_block, step_count
 
     system = pj.paper_example(args.controller)
     names = resolve_parameters(system, None)
@@ -126,7 +122,7 @@ def _measure(args) -> dict:
     import equinox as eqx
     import jax
 
-    from ptsmc_jax._workflows._tune import _loss_and_gradient, _loss_value
+    from ptsmc_jax._workflows._tuning_loss import _loss_and_gradient, _loss_value
 
     system, u0, states, spec, epsilon, smoothing, _ = _setup(args)
     baseline = _rss_mib()
@@ -182,7 +178,7 @@ def _interleaved(args) -> dict:
     import ptsmc_jax as pt
     from ptsmc_jax._execute import Workers
     from ptsmc_jax._workflows._sweep import SweepEvaluation
-    from ptsmc_jax._workflows._tune import _loss_and_gradient, _loss_value, _per_state
+    from ptsmc_jax._workflows._tuning_loss import _loss_and_gradient, _loss_value, _per_state
 
     system, u0, states, spec, epsilon, smoothing, _ = _setup(args)
     calls = {}
@@ -303,7 +299,7 @@ def agreement(args) -> dict:
     import jax.numpy as jnp
     import numpy as np
 
-    from ptsmc_jax._workflows._tune import _loss_and_gradient, _loss_value
+    from ptsmc_jax._workflows._tuning_loss import _loss_and_gradient, _loss_value
 
     system, u0, states, spec, _, smoothing, _ = _setup(args)
     rows = []

@@ -35,7 +35,7 @@ import numpy as np  # noqa: E402
 
 import ptsmc_jax as pt  # noqa: E402
 from ptsmc_jax._execute import write_json  # noqa: E402
-from ptsmc_jax._workflows._tune import sample_initial_states  # noqa: E402
+from ptsmc_jax._workflows._tune_batches import sample_initial_states  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 METHODS = ("gradient", "cmaes", "nelder-mead")

@@ -1,7 +1,7 @@
 """Kernels per step of the tuning loss and of its gradient (docs/tuning.md, "One core is
 faster than two").
 
-Compiles `ptsmc_jax._workflows._tune._loss_value` (the batch loss, a forward rollout) and
+Compiles `ptsmc_jax._workflows._tuning_loss._loss_value` (the batch loss, a forward rollout) and
 `_loss_and_gradient` (two-level checkpointed reverse mode, the default of `tune`) for the
 paper's PT-NTSMC with the ENN, and counts the fused kernels in each loop body of the optimised
 HLO that XLA runs per step (bodies with more than ten fusions), with the shapes they produce.
@@ -17,7 +17,7 @@ from types import SimpleNamespace
 import equinox as eqx
 from bench_tune import _setup
 
-from ptsmc_jax._workflows._tune import _loss_and_gradient, _loss_value
+from ptsmc_jax._workflows._tuning_loss import _loss_and_gradient, _loss_value
 
 
 def loop_bodies(hlo: str) -> list[tuple[str, int, list[tuple[str, int]]]]:

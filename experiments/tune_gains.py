@@ -62,7 +62,7 @@ import numpy as np  # noqa: E402
 
 import ptsmc_jax as pt  # noqa: E402
 from ptsmc_jax._execute import read_json, to_json, write_json  # noqa: E402
-from ptsmc_jax._workflows._tune import save_tuning  # noqa: E402
+from ptsmc_jax._workflows._tune_result import save_tuning  # noqa: E402
 from ptsmc_jax.plotting import tuning_history_figure, tuning_loss_plot  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -161,13 +161,13 @@ if TYPE_CHECKING:
         set_leaves as set_leaves,
         with_nominal_model as with_nominal_model,
     )
-    from ._search._methods import (
-        CMAES as CMAES,
-        AbstractSearch as AbstractSearch,
-        GradientAscent as GradientAscent,
-        Hybrid as Hybrid,
-        RandomSearch as RandomSearch,
-    )
+    from ._search._cmaes import CMAES as CMAES
+    from ._search._descent import Descent as Descent
+    from ._search._gradient_ascent import GradientAscent as GradientAscent
+    from ._search._hybrid import Hybrid as Hybrid
+    from ._search._iterate import AbstractSearch as AbstractSearch
+    from ._search._nelder_mead import NelderMead as NelderMead
+    from ._search._random import RandomSearch as RandomSearch
     from ._workflows._risk import cvar_weights as cvar_weights, risk_value as risk_value
     from ._workflows._sweep import (
         SweepResult as SweepResult,
@@ -175,15 +175,17 @@ if TYPE_CHECKING:
         load_sweep as load_sweep,
         sweep as sweep,
     )
-    from ._workflows._tune import (
+    from ._workflows._tune import tune as tune
+    from ._workflows._tune_config import (
         AdversarialConfig as AdversarialConfig,
         LossTerms as LossTerms,
-        TrajectoryEvaluation as TrajectoryEvaluation,
         TuneConfig as TuneConfig,
-        TuneResult as TuneResult,
         TuningLoss as TuningLoss,
+    )
+    from ._workflows._tune_result import TuneResult as TuneResult
+    from ._workflows._tuning_loss import (
+        TrajectoryEvaluation as TrajectoryEvaluation,
         evaluate_gains as evaluate_gains,
-        tune as tune,
     )
     from ._workflows._worst_case import (
         SearchSpace as SearchSpace,

@@ -18,7 +18,6 @@ from ptsmc_jax import cli, cvar_weights, risk_value
 from ptsmc_jax._execute import CallbackProgress, read_arrays
 from ptsmc_jax._search import FINITE_WORST
 from ptsmc_jax._workflows import (
-    TUNE_STATE_FILE,
     combine_state_gradients,
     parse_risk,
     read_history,
@@ -161,16 +160,18 @@ def test_an_adversarial_round_adds_the_found_scenarios_to_the_batch(tmp_path):
     rounds = result.stats["adversarial_rounds"]
     assert [entry["step"] for entry in rounds] == [0, 1]
     assert result.stats["training_scenarios"] == CONFIG.batch_size + 2 * 2
-    saved = read_arrays(tmp_path / TUNE_STATE_FILE)
-    states = saved["extra_train_states"]
-    names = [str(name) for name in saved["extra_train_names"]]
-    assert states.shape == (CONFIG.batch_size + 4, 2)
-    for k, entry in enumerate(rounds):
+    # each round's found scenarios are stored with the batch of its step (the run replays them)
+    saved = [read_arrays(tmp_path / "chunks" / f"chunk_{k:05d}.npz") for k in range(2)]
+    added = sum(len(arrays["adversary_states"]) for arrays in saved)
+    assert added == 4
+    for entry, arrays in zip(rounds, saved, strict=True):
+        states = arrays["adversary_states"]
+        names = [str(name) for name in arrays["adversary_names"]]
+        assert names == ["plant.mass", "plant.length"]
         for j, scenario in enumerate(entry["scenarios"]):
-            row = CONFIG.batch_size + 2 * k + j
-            np.testing.assert_allclose(states[row], [scenario["x1_0"], scenario["x2_0"]])
+            np.testing.assert_allclose(states[j], [scenario["x1_0"], scenario["x2_0"]])
             for i, name in enumerate(names):
-                assert saved[f"extra_train_parameter_{i}"][row] == pytest.approx(scenario[name])
+                assert arrays[f"adversary_parameter_{i}"][j] == pytest.approx(scenario[name])
     # the first search ran against the initial gains: its worst is what the batch gained
     assert rounds[0]["objective"] == "settling_time"
 

@@ -68,7 +68,7 @@ def _number(flag: str, key: str, value: str) -> float:
 def parse_loss(text: str) -> dict[str, float | bool]:
     """``"itae=1,effort=1e-5"`` -> ``{"itae": 1.0, "effort": 1e-5}`` (fields of `TuningLoss`;
     ``hidden_chattering=false`` for the switch)."""
-    from .._workflows._tune import TuningLoss
+    from .._workflows._tune_config import TuningLoss
 
     fields = {field.name: field.type for field in dataclasses.fields(TuningLoss)}
     values: dict[str, float | bool] = {}
@@ -296,7 +296,7 @@ def register(subparsers) -> None:
 
 def build_config(args: argparse.Namespace):
     """The `TuneConfig` from ``--config`` and the flags (raises ``ValueError`` on bad input)."""
-    from .._workflows._tune import TuneConfig
+    from .._workflows._tune_config import TuneConfig
 
     data = {}
     if args.config is not None:
@@ -372,7 +372,6 @@ def run(args: argparse.Namespace) -> int:
     jax.config.update("jax_enable_x64", not args.float32)
     from .._execute import TextProgress
     from .._loop._params import load_parameters, with_parameters
-    from .._workflows._tune import TUNE_STATE_FILE
 
     config = build_config(args)
     args.dt = config.dt  # what --sample-period must be a multiple of
@@ -400,7 +399,7 @@ def run(args: argparse.Namespace) -> int:
         return _tune_and_report(args, system, config, scenarios, progress, notes, out)
     except KeyboardInterrupt:
         print(
-            f"ptsmc tune: interrupted; the finished steps are kept in {out / TUNE_STATE_FILE}, "
+            f"ptsmc tune: interrupted; the finished steps are kept in {out / 'chunks'}, "
             "run the same command again to continue",
             file=sys.stderr,
         )
@@ -426,7 +425,8 @@ def build_scenarios(
 
 def _tune_and_report(args, system, config, scenarios, progress, notes, out: Path) -> int:
     """Tune, write the files and the figure, print the summary."""
-    from .._workflows._tune import save_tuning, tune
+    from .._workflows._tune import tune
+    from .._workflows._tune_result import save_tuning
 
     result = tune(
         system,

@@ -7,6 +7,14 @@ APPROXIMATORS: tuple[str, ...] = ("enn", "rbf", "exact", "none")
 #: The initial-state samplers' command-line names (`ptsmc_jax._scenarios._samplers.SAMPLERS`).
 SAMPLER_NAMES: tuple[str, ...] = ("box", "grid", "log-radius")
 #: The worst-case search methods (`ptsmc_jax._search._methods.METHODS`).
-SEARCH_METHODS: tuple[str, ...] = ("random", "sobol", "cmaes", "gradient", "hybrid")
+SEARCH_METHODS: tuple[str, ...] = (
+    "random",
+    "sobol",
+    "cmaes",
+    "gradient",
+    "hybrid",
+    "nelder-mead",
+    "descent",
+)
 #: The tuners of ``ptsmc tune --method`` (`ptsmc_jax.TuneConfig.method`).
 TUNE_METHODS: tuple[str, ...] = ("gradient", "cmaes", "nelder-mead")

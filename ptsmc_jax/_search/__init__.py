@@ -1,15 +1,19 @@
-"""Search methods (``init / ask / tell``) and the one search loop."""
+"""Search methods (``init / ask / tell / terminate``), one file each, and their one loop."""
 
-from ._methods import (
-    CMAES as CMAES,
+from ._cmaes import CMAES as CMAES
+from ._descent import Descent as Descent
+from ._gradient_ascent import GradientAscent as GradientAscent
+from ._hybrid import Hybrid as Hybrid
+from ._iterate import (
     FINITE_WORST as FINITE_WORST,
-    METHODS as METHODS,
+    RESULTS as RESULTS,
     AbstractSearch as AbstractSearch,
-    GradientAscent as GradientAscent,
-    Hybrid as Hybrid,
-    RandomSearch as RandomSearch,
     SearchRun as SearchRun,
-    make_method as make_method,
+    Solution as Solution,
+    finite_badness as finite_badness,
     run_search as run_search,
-    unit_points as unit_points,
+    stored_batches as stored_batches,
 )
+from ._methods import METHODS as METHODS, make_method as make_method
+from ._nelder_mead import NelderMead as NelderMead
+from ._random import RandomSearch as RandomSearch, unit_points as unit_points

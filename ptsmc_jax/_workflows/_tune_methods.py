@@ -1,160 +1,236 @@
-"""The gradient-free tuners of `tune` and its adversary.
+"""The search methods of `tune` on its tuning problem, and its adversary.
 
-``TuneConfig.method = "cmaes"`` and ``"nelder-mead"`` minimise the same batch loss as the
-gradient method (the mean or CVaR of the `TuningLoss` over the training scenarios) on the same
-unconstrained parameters ``u`` (so every candidate satisfies the same constraints), but of the
-*discontinuous* loop: they need no gradient, hence no smooth surrogate.
+Every tuner is a method of the one search family (`ptsmc_jax._search`), driven by the one
+loop `run_search` over the unconstrained parameters ``u`` (so every candidate satisfies the
+same constraints); this module says what a batch of candidates costs:
 
-- CMA-ES is the worst-case search's `CMAES` (evosax) off the unit cube, driven by the one
-  search loop `run_search`: one generation evaluates its whole population on the whole batch
-  in one vmapped rollout, and a run resumes by replaying its stored generations.
-- Nelder-Mead is ``scipy.optimize.minimize(method="Nelder-Mead")``, one batch rollout per
-  evaluation of the simplex; a run resumes by replaying its stored evaluations (scipy is
-  deterministic given them).
+- `Descent` (``method="gradient"``): the candidate is the current ``u``; its evaluation is the
+  smooth surrogate's batch loss at the step's ``epsilon`` and its gradient (per-state
+  gradients, the spike filter and the risk combined in `_loss_and_gradient`); ``tell``
+  applies the optax update behind ``optax.apply_if_finite``.
+- `CMAES` off the unit cube (``"cmaes"``) and `NelderMead` (``"nelder-mead"``): candidates are
+  ``u`` themselves, each evaluated by the batch loss of the *discontinuous* loop (no gradient,
+  hence no surrogate), a whole population in one vmapped rollout.
+- A unit-cube method (`RandomSearch` ``"random"`` / ``"sobol"``, `GradientAscent`
+  ``"gradient-ascent"``, `Hybrid` ``"hybrid"``, or any method with ``unit_cube=True``) searches
+  the box ``u0 ± sigma`` (``TuneConfig.sigma``) around the initial parameters: a point ``c`` of
+  the cube is ``u = u0 + sigma (2 c - 1)``; a gradient it asks for is the surrogate's at
+  ``epsilon_end``.
 
 The adversary (`adversarial_scenarios`) is `worst_case` against the current gains.
 """
 
 import dataclasses
-import math
-from collections.abc import Callable
+from collections.abc import Mapping
 from typing import Any
 
+import jax
+import jax.numpy as jnp
 import numpy as np
+import optax
 
+from .._execute import AbstractBackend
+from .._loop._closed_loop import ClosedLoop
 from .._loop._options import RolloutOptions
+from .._loop._params import to_constrained
 from .._scenarios._scenario import scenario_from_record
-from .._search._methods import CMAES, FINITE_WORST, _stored_batches, run_search
+from .._search import (
+    CMAES,
+    FINITE_WORST,
+    AbstractSearch,
+    Descent,
+    GradientAscent,
+    Hybrid,
+    NelderMead,
+    RandomSearch,
+)
+from ._risk import cvar, risk_value
+from ._tune_config import OPTIMIZERS, TuneConfig
+from ._tuning_loss import _loss_and_gradient, _per_state, _RolloutSpec
 from ._worst_case import worst_case
 
-#: ``losses(candidates)``: the batch loss of each row of ``(k, n)`` unconstrained candidates.
-BatchLoss = Callable[[np.ndarray], np.ndarray]
-#: ``on_step(step, best_loss, best_u)``, called once per generation or iteration.
-StepHook = Callable[[int, float, np.ndarray], None]
+#: The names `tune` knows (``method=``); ``TuneConfig.method`` holds the first three.
+TUNE_SEARCHES = ("gradient", "cmaes", "nelder-mead", "random", "sobol", "gradient-ascent", "hybrid")
 
 
-@dataclasses.dataclass(frozen=True)
-class GradientFreeRun:
-    """What a gradient-free tuner returns: the best candidate and its loss, the evaluations
-    (batch rollouts) it used, and the evaluations reused from a stored run."""
-
-    u: np.ndarray
-    loss: float
-    evaluations: int
-    resumed: int
-
-
-def _finite_loss(values: np.ndarray) -> np.ndarray:
+def finite_loss(values: np.ndarray) -> np.ndarray:
     """Losses with NaN (a diverged rollout) and inf made the worst finite value, so that
     rankings and simplex arithmetic stay defined."""
     values = np.asarray(values, dtype=np.float64)
     return np.where(np.isfinite(values), values, FINITE_WORST)
 
 
-def cmaes(
-    losses: BatchLoss,
-    u0: np.ndarray,
-    *,
-    generations: int,
-    population_size: int,
-    sigma: float,
-    seed: int,
-    store: Any = None,
-    on_step: StepHook | None = None,
-) -> GradientFreeRun:
-    """CMA-ES from the mean ``u0`` with width ``sigma`` (in the units of ``u``: log-gains for
-    positive gains), ``generations`` populations of ``population_size``. evosax's CMA-ES
-    ranks by the loss; the best candidate ever evaluated is returned."""
-    method = CMAES(
-        population_size=population_size,
-        sigma=float(sigma),
-        mean=tuple(float(v) for v in u0),
-        name="cmaes",
-        unit_cube=False,
-    )
-    best = {"loss": math.inf, "u": np.asarray(u0, dtype=np.float64)}
+@dataclasses.dataclass
+class TuningProblem:
+    """The losses of one tuning run: the system, its tuned ``names``, their ``bounds`` and
+    ``initial_values`` (``u0`` unconstrained), the training ``train`` (it grows with
+    adversarial rounds) and held-out batches, the static ``spec`` of the loss rollout, the
+    CVaR level ``alpha`` and where it is computed (``backend``, ``chunk_size``; ``runners``
+    keeps the compiled evaluations)."""
 
-    def evaluate(candidates: np.ndarray, with_gradient: bool) -> dict[str, np.ndarray]:
-        values = np.asarray(losses(candidates), dtype=np.float64)
-        return {"badness": -_finite_loss(values), "value": values}
+    system: ClosedLoop
+    config: TuneConfig
+    names: tuple[str, ...]
+    bounds: dict[str, float]
+    initial_values: dict[str, float]
+    u0: Any
+    alpha: float
+    train: Any
+    heldout: Any
+    spec: _RolloutSpec
+    chunk_size: int | None
+    sampler: Any = None  # the ScenarioSampler of a scenario run
+    space: Any = None  # where the adversary searches
+    backend: AbstractBackend | None = None
+    runners: dict = dataclasses.field(default_factory=dict)
 
-    def on_batch(generation: int, candidates: np.ndarray, outputs: dict[str, np.ndarray]):
-        values = _finite_loss(outputs["value"])
-        j = int(np.argmin(values))
-        if values[j] < best["loss"]:
-            best["loss"], best["u"] = float(values[j]), np.asarray(candidates[j])
-        if on_step is not None:
-            on_step(generation, best["loss"], best["u"])
+    @property
+    def smoothing(self) -> Any:
+        return jnp.asarray(self.config.friction_smoothing, dtype=float)
 
-    run = run_search(
-        method,
-        evaluate,
-        dims=len(u0),
-        budget=int(generations) * int(population_size),
-        seed=int(seed),
-        store=store,
-        sense=-1,
-        description="cmaes",
-        on_batch=on_batch,
-    )
-    return GradientFreeRun(best["u"], best["loss"], run.evaluations, run.resumed_batches)
+    def values(self, u: Any) -> dict[str, float]:
+        """The constrained gains of ``u``."""
+        constrained = to_constrained(self.system, self.names, jnp.asarray(u), self.bounds)
+        return {key: float(v) for key, v in constrained.items()}
+
+    def gradient(self, u: Any, epsilon: float, train: Any = None):
+        """``(batch loss, gradient, states dropped)`` of the surrogate at ``epsilon``."""
+        return _loss_and_gradient(
+            u,
+            jnp.asarray(epsilon, dtype=float),
+            self.smoothing,
+            self.system,
+            self.train if train is None else train,
+            self.spec,
+            self.backend,
+            self.chunk_size,
+            self.runners,
+            self.alpha,
+        )
+
+    def losses(self, candidates: np.ndarray) -> np.ndarray:
+        """The discontinuous batch loss (its risk) of each candidate row of ``u``."""
+        (losses,) = _per_state(
+            "population",
+            jnp.asarray(candidates, dtype=jnp.asarray(self.u0).dtype),
+            jnp.asarray(self.config.epsilon_end, dtype=float),
+            self.smoothing,
+            self.system,
+            self.train,
+            self.spec._replace(smooth=False),
+            self.backend,
+            self.chunk_size,
+            self.runners,
+        )
+        # (states, candidates): the risk of each candidate's column
+        alpha = self.alpha
+        return np.asarray(jax.vmap(lambda column: cvar(column, alpha), in_axes=1)(losses))
+
+    def surrogate_loss(self, u: Any, states: Any, epsilon: Any) -> float:
+        """The surrogate's batch risk at ``epsilon`` on ``states``."""
+        (values,) = _per_state(
+            "loss",
+            u,
+            epsilon,
+            self.smoothing,
+            self.system,
+            states,
+            self.spec,
+            self.backend,
+            self.chunk_size,
+            self.runners,
+        )
+        return risk_value(np.asarray(values), self.alpha)
 
 
-def nelder_mead(
-    losses: BatchLoss,
-    u0: np.ndarray,
-    *,
-    iterations: int,
-    sigma: float,
-    store: Any = None,
-    on_step: StepHook | None = None,
-) -> GradientFreeRun:
-    """scipy's Nelder-Mead from the simplex ``u0``, ``u0 + sigma e_i`` for at most
-    ``iterations`` iterations (the tolerances are tiny, so the budget is what stops it). Each
-    evaluation is one batch rollout; with a ``store`` each is written as it comes and a
-    restarted run replays them."""
-    from scipy.optimize import minimize
+@dataclasses.dataclass(frozen=True)
+class TuningSearch:
+    """A search method set up on a tuning problem: ``method``, its ``budget`` (``None``: the
+    method terminates) and, for a unit-cube method, the half-width ``box`` of the box
+    ``u0 ± box`` it searches (``None``: it moves ``u`` itself)."""
 
-    u0 = np.asarray(u0, dtype=np.float64)
-    stored = {} if store is None else _stored_batches(store)
-    state = {"count": 0, "resumed": 0, "loss": math.inf, "u": u0, "iteration": 0}
+    method: AbstractSearch
+    budget: int | None
+    box: float | None = None
 
-    def objective(u: np.ndarray) -> float:
-        index = state["count"]
-        state["count"] += 1
-        candidate = np.asarray(u, dtype=np.float64)[None, :]
-        if index in stored and np.allclose(stored[index]["candidates"], candidate, 0, 1e-12):
-            value = np.asarray(stored[index]["value"], dtype=np.float64)
-            state["resumed"] += 1
-        else:
-            value = np.asarray(losses(candidate), dtype=np.float64)
-            if store is not None:
-                store.save(index, 0, 1, {"candidates": candidate, "value": value})
-        loss = float(_finite_loss(value)[0])
-        if loss < state["loss"]:
-            state["loss"], state["u"] = loss, candidate[0]
-        return loss
+    @property
+    def descends(self) -> bool:
+        """Whether this is the gradient tuner (`Descent`): rows are its steps."""
+        return isinstance(self.method, Descent)
 
-    def callback(intermediate_result: Any) -> None:
-        if on_step is not None:
-            on_step(state["iteration"], state["loss"], state["u"])
-        state["iteration"] += 1
+    def to_u(self, candidates: np.ndarray, u0: Any) -> np.ndarray:
+        """The unconstrained parameters of candidate rows."""
+        if self.box is None:
+            return np.asarray(candidates, dtype=np.float64)
+        return np.asarray(u0, np.float64) + self.box * (2.0 * np.asarray(candidates) - 1.0)
 
-    simplex = np.vstack([u0, u0 + float(sigma) * np.eye(u0.size)])
-    minimize(
-        objective,
-        u0,
-        method="Nelder-Mead",
-        callback=callback,
-        options={
-            "maxiter": int(iterations),
-            "maxfev": 10**9,
-            "xatol": 1e-12,
-            "fatol": 1e-14,
-            "initial_simplex": simplex,
-        },
-    )
-    return GradientFreeRun(state["u"], state["loss"], state["count"], state["resumed"])
+
+def _batch_cost(method: AbstractSearch) -> int:
+    """The evaluations of one batch of ``method`` (a gradient batch costs two)."""
+    if isinstance(method, CMAES):
+        return method.population_size
+    if isinstance(method, RandomSearch):
+        return method.batch_size
+    if isinstance(method, GradientAscent):
+        return 2 * method.starts
+    return 1
+
+
+def tuning_search(
+    method: str | AbstractSearch,
+    config: TuneConfig,
+    u0: Any,
+    optimizer: optax.GradientTransformation | None = None,
+    epsilon_schedule: optax.Schedule | None = None,
+) -> TuningSearch:
+    """The search of ``tune(..., method=...)``: a name of `TUNE_SEARCHES` with the options
+    of ``config`` (``steps``, ``population_size``, ``sigma``, the optimiser and the
+    ``epsilon`` schedule), or a method object, whose unset start (`Descent.initial`,
+    `CMAES.mean`, `NelderMead.initial`) becomes ``u0``."""
+    steps, population, sigma = config.steps, config.population_size, float(config.sigma)
+    schedule = config.epsilon_schedule() if epsilon_schedule is None else epsilon_schedule
+    start = tuple(float(v) for v in np.asarray(u0, dtype=np.float64))
+    if isinstance(method, str):
+        if method not in TUNE_SEARCHES:
+            raise ValueError(
+                f"method = {method!r} is not allowed: use one of {', '.join(TUNE_SEARCHES)}, "
+                "or a search method (ptsmc_jax.CMAES(...), ...)"
+            )
+        base = OPTIMIZERS[config.optimizer](config.learning_rate)
+        named: dict[str, Any] = {
+            "gradient": lambda: Descent(
+                steps=steps, optimizer=base if optimizer is None else optimizer, name="gradient"
+            ),
+            "cmaes": lambda: CMAES(
+                population_size=population, sigma=sigma, unit_cube=False, name="cmaes"
+            ),
+            "nelder-mead": lambda: NelderMead(iterations=steps, sigma=sigma),
+            "random": lambda: RandomSearch(batch_size=population),
+            "sobol": lambda: RandomSearch(batch_size=population, design="sobol", name="sobol"),
+            "gradient-ascent": lambda: GradientAscent(starts=population),
+            "hybrid": lambda: Hybrid(budget=max(steps, 1) * population, batch_size=population),
+        }
+        method = named[method]()
+    if not isinstance(method, AbstractSearch):
+        raise ValueError(
+            f"method = {method!r} is not allowed: give a name ({', '.join(TUNE_SEARCHES)}) or "
+            "a search method of ptsmc_jax (CMAES, NelderMead, Descent, ...)"
+        )
+    cube = getattr(method, "unit_cube", True)
+    if isinstance(method, Descent) and method.epsilon is None:
+        method = dataclasses.replace(method, epsilon=schedule)
+    if isinstance(method, Descent | NelderMead) and method.initial is None and not cube:
+        method = dataclasses.replace(method, initial=jnp.asarray(u0))
+    if isinstance(method, CMAES) and method.mean is None and not cube:
+        method = dataclasses.replace(method, mean=start)
+    if isinstance(method, NelderMead) and method.iterations is None:
+        method = dataclasses.replace(method, iterations=steps)
+    budget = None
+    if isinstance(method, Hybrid):
+        budget = method.budget
+    elif not isinstance(method, Descent | NelderMead):
+        budget = max(steps, 1) * _batch_cost(method)
+    return TuningSearch(method, budget, box=sigma if cube else None)
 
 
 def adversarial_scenarios(
@@ -194,3 +270,23 @@ def adversarial_scenarios(
         "scenarios": found,
     }
     return states, values, info
+
+
+def round_arrays(states: np.ndarray, values: Mapping[str, np.ndarray], info: str) -> dict:
+    """An adversarial round as the arrays stored with its step's batch (`restore_round`
+    inverts it): the found states, each leaf's values, and the round's record as JSON."""
+    arrays: dict[str, np.ndarray] = {
+        "adversary_states": np.asarray(states),
+        "adversary_names": np.asarray(list(values), dtype=str),
+        "adversary_round": np.asarray(info),
+    }
+    for i, column in enumerate(values.values()):
+        arrays[f"adversary_parameter_{i}"] = np.asarray(column, dtype=np.float64)
+    return arrays
+
+
+def restore_round(outputs: Mapping[str, np.ndarray]) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """The found states and leaf values of a stored round."""
+    names = [str(name) for name in np.atleast_1d(outputs["adversary_names"])]
+    values = {name: np.asarray(outputs[f"adversary_parameter_{i}"]) for i, name in enumerate(names)}
+    return np.asarray(outputs["adversary_states"]), values

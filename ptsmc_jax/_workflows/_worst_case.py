@@ -62,7 +62,7 @@ from .._scenarios._scenario import (
     set_leaves,
     with_nominal_model,
 )
-from .._search._methods import METHODS, AbstractSearch, make_method, run_search
+from .._search import METHODS, AbstractSearch, make_method, run_search
 from ._sweep import SweepEvaluation
 
 #: The objectives and their sense: +1 maximised (larger is worse), -1 minimised.
