@@ -14,8 +14,9 @@ import pytest
 from helpers import SHORT_TUNE_CONFIG
 
 import ptsmc_jax as pj
-from ptsmc_jax import cli, cvar_weights, risk_value
+from ptsmc_jax import cli, cvar_weights, get_parameters, resolve_lower_bounds, risk_value
 from ptsmc_jax._execute import CallbackProgress, read_arrays
+from ptsmc_jax._loop import resolve_parameters, to_unconstrained
 from ptsmc_jax._search import FINITE_WORST
 from ptsmc_jax._workflows import (
     combine_state_gradients,
@@ -266,6 +267,38 @@ def test_a_resumed_gradient_free_run_replays_its_evaluations(gradient_free_runs)
         else:  # scipy asks again, and each evaluation is answered from the store
             reused = f"resuming: {result.stats['batch_evaluations']} evaluations reused"
         assert any(reused in note for note in notes), notes
+
+
+class _Interrupt(Exception):
+    pass
+
+
+def test_tune_takes_any_search_method_by_name_or_as_an_object(gradient_free_runs, tmp_path):
+    result, _ = gradient_free_runs["cmaes"]
+    cmaes = pj.CMAES(population_size=4, sigma=4.0, unit_cube=False)  # its mean: u0
+    again = pj.tune("ptntsmc", config=result.config, method=cmaes)
+    assert again.parameters == result.parameters
+    np.testing.assert_array_equal(again.history["loss"], result.history["loss"])
+    # A unit-cube method searches the box u0 +- sigma, and resumes by replay like the others.
+    box = CONFIG.from_dict(CONFIG.to_dict() | {"steps": 2, "population_size": 4, "sigma": 0.5})
+
+    def stop_after_one(step, loss, parameters):
+        raise _Interrupt
+
+    with pytest.raises(_Interrupt):
+        pj.tune("ptntsmc", config=box, method="sobol", resume=tmp_path, callback=stop_after_one)
+    resumed = pj.tune("ptntsmc", config=box, method="sobol", resume=tmp_path)
+    fresh = pj.tune("ptntsmc", config=box, method="sobol")
+    assert resumed.stats["method"] == "sobol" and resumed.stats["resumed_from_step"] == 1
+    assert resumed.parameters == fresh.parameters
+    np.testing.assert_array_equal(resumed.history["loss"], fresh.history["loss"])
+    assert fresh.stats["batch_evaluations"] == 8
+    system = pj.paper_example("ptntsmc")
+    names = resolve_parameters(system, None)
+    bounds = resolve_lower_bounds(system, names, None)
+    u0 = np.asarray(to_unconstrained(system, names, get_parameters(system), bounds))
+    u = np.asarray(to_unconstrained(system, names, fresh.parameters, bounds))
+    assert np.all(np.abs(u - u0) <= 0.5 + 1e-6)
 
 
 # ---------------------------------------------------------------------------- the CLI

@@ -231,7 +231,7 @@ def test_bad_input_raises_clear_errors(tmp_path, capsys):
         (dict(evaluation_dt=3e-4), r"evaluation_dt = 0\.0003 .*\(evaluation_t1 - t0\)"),
         (dict(evaluation_t1=-1.0), r"evaluation_t1 = -1\.0 .*greater than t0"),
         (dict(parameters="eta1"), r"parameters = 'eta1' .*list of parameter names"),
-        (dict(initial_box=5), r"initial_box = 5 .*\(\(x1_lo, x2_lo, ...\), \(x1_hi, x2_hi, ...\)\)"),
+        (dict(initial_box=5), r"initial_box = 5 .*\(\(x1_lo, x2_lo, \.\.\.\), \(x1_hi, x2_hi"),
         (dict(chunk_size=100), r"chunk_size = 100 .*at most the batch size, batch_size = 8"),
         (dict(loss=5), r"loss = 5 .*TuningLoss"),
     ],
@@ -373,6 +373,19 @@ def test_interrupted_tuning_resumes_to_the_uninterrupted_result(result, tmp_path
     other = dataclasses.replace(CONFIG, learning_rate=0.01)
     with pytest.raises(ValueError, match=r"different configuration \(config\.\w+ differ"):
         pj.tune("ptntsmc", config=other, resume=tmp_path)
+
+
+def test_the_gradient_tuner_is_a_descent_of_the_search_family(result):
+    # method="gradient" is `Descent` with the configured optax optimiser: the object gives
+    # the named method's numbers bit for bit.
+    descent = pj.Descent(steps=CONFIG.steps, optimizer=optax.adam(CONFIG.learning_rate))
+    again = pj.tune("ptntsmc", config=CONFIG, method=descent)
+    assert again.stats["method"] == "descent" and result.stats["method"] == "gradient"
+    assert again.parameters == result.parameters
+    for key, values in result.history.items():
+        np.testing.assert_array_equal(again.history[key], values, err_msg=key)
+    with pytest.raises(ValueError, match="method = 'simplex' is not allowed"):
+        pj.tune("ptntsmc", config=CONFIG, method="simplex")
 
 
 @pytest.mark.slow  # a fresh Python process

@@ -215,6 +215,36 @@ def test_interrupted_search_resumes_to_the_same_result(enn, hybrid, tmp_path, mo
         pj.worst_case(enn, SPACE, method="hybrid", out=tmp_path, **other)
 
 
+@pytest.mark.parametrize(
+    "method", ["nelder-mead", "descent", pj.NelderMead(unit_cube=True, sigma=0.1)], ids=str
+)
+def test_every_method_of_the_family_searches_and_resumes(enn, method, tmp_path, monkeypatch):
+    # One point per batch: a simplex (its moves projected onto the cube) or a descent of the
+    # negated badness (the surrogate's gradient, two rollouts per point).
+    search: dict[str, Any] = {**SEARCH, "budget": 12}
+    reference = pj.worst_case(enn, SPACE, method=method, **search)
+    assert reference.evaluations == 12
+    assert np.all((reference.candidates >= 0) & (reference.candidates <= 1))
+    assert reference.value == np.min(reference.values)  # robustness is minimised
+    assert len(np.unique(reference.candidates, axis=0)) > 1  # it moves
+    real_save, saved = ChunkStore.save, []
+
+    def save_then_crash(store, index, start, stop, arrays):
+        if len(saved) == 2:
+            raise KeyboardInterrupt
+        real_save(store, index, start, stop, arrays)
+        saved.append(index)
+
+    with monkeypatch.context() as patch:
+        patch.setattr(ChunkStore, "save", save_then_crash)
+        with pytest.raises(KeyboardInterrupt):
+            pj.worst_case(enn, SPACE, method=method, out=tmp_path, **search)
+    resumed = pj.worst_case(enn, SPACE, method=method, out=tmp_path, **search)
+    assert resumed.meta["resumed_batches"] == 2
+    np.testing.assert_array_equal(resumed.candidates, reference.candidates)
+    np.testing.assert_array_equal(resumed.values, reference.values)
+
+
 # ------------------------------------------------------------------------ robustness, RTAMT
 
 

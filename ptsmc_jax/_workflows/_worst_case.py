@@ -2,10 +2,11 @@
 
 Random sampling only shows that the bound held where one looked; a falsification tool searches
 for the scenario that violates the requirement. `worst_case` searches a scenario sampler's box
-(initial states and named leaves of the true loop, `ptsmc_jax._scenarios._scenario`) with a method
-of `ptsmc_jax._search._methods` (uniform or Sobol batches, CMA-ES, multi-start gradient ascent, or a
-hybrid), every batch through the one executor (chunks, devices or workers) and, with ``out``,
-the one store, so an interrupted search resumes.
+(initial states and named leaves of the true loop, `ptsmc_jax._scenarios._scenario`) with any
+method of the search family `ptsmc_jax._search` (uniform or Sobol batches, CMA-ES, multi-start
+gradient ascent, a hybrid, Nelder-Mead, a descent of the negated badness), driven by the one
+search loop `run_search`, every batch through the one executor (chunks, devices or workers)
+and, with ``out``, the one store, so an interrupted search resumes by replaying it.
 
 Objectives (docs: Theory, the predefined-time requirement): the robustness
 ``rho = min over t in [T1 + T2, H] of (band - |e(t)|)`` of "from T1 + T2 on, |e| stays below
@@ -341,7 +342,8 @@ def worst_case(
         objective: ``"robustness"`` (minimised) of "from ``options.requirement_start`` on,
             ``|e|`` stays below ``options.tolerance``", or a metric maximised: ``"settling_time"``,
             ``"reaching_time"``, ``"ise"``, ``"peak_u"``, ``"chattering"``.
-        method: ``"random"``, ``"sobol"``, ``"cmaes"``, ``"gradient"``, ``"hybrid"``, or an
+        method: ``"random"``, ``"sobol"``, ``"cmaes"``, ``"gradient"``, ``"hybrid"``,
+            ``"nelder-mead"``, ``"descent"`` (one point per batch, on the unit cube), or an
             `AbstractSearch`.
         budget: the rollouts to spend (methods compare at equal cost).
         seed: the seed of the method (the same seed gives the same search).
@@ -480,7 +482,9 @@ def worst_case(
 
     sense = OBJECTIVES[objective]
 
-    def evaluate_batch(candidates: np.ndarray, with_gradient: bool) -> dict[str, np.ndarray]:
+    def evaluate_batch(candidates: np.ndarray, with_gradient: bool, **hints: Any):
+        # hints (a descent's step and epsilon) do not change a worst-case rollout: the
+        # surrogate's epsilon is the search's own
         outputs = evaluate(candidates, with_gradient)
         return outputs | {"badness": _badness(objective, outputs), "value": outputs[objective]}
 
