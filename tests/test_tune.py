@@ -378,6 +378,19 @@ def test_interrupted_tuning_resumes_to_the_uninterrupted_result(result, tmp_path
         pj.tune("ptntsmc", config=other, resume=tmp_path)
 
 
+def test_the_gradient_tuner_is_a_descent_of_the_search_family(result):
+    # method="gradient" is `Descent` with the configured optax optimiser: the object gives
+    # the named method's numbers bit for bit.
+    descent = pj.Descent(steps=CONFIG.steps, optimizer=optax.adam(CONFIG.learning_rate))
+    again = pj.tune("ptntsmc", config=CONFIG, method=descent)
+    assert again.stats["method"] == "descent" and result.stats["method"] == "gradient"
+    assert again.parameters == result.parameters
+    for key, values in result.history.items():
+        np.testing.assert_array_equal(again.history[key], values, err_msg=key)
+    with pytest.raises(ValueError, match="method = 'simplex' is not allowed"):
+        pj.tune("ptntsmc", config=CONFIG, method="simplex")
+
+
 @pytest.mark.slow  # a fresh Python process
 @pytest.mark.skipif(
     not hasattr(os, "sched_setaffinity"), reason="--cpus uses os.sched_setaffinity (Linux)"
