@@ -90,7 +90,9 @@ class TaliroProblem:
         self.formula = (
             f"always[{requirement_start:.12g},{args.t1:.12g}] (abs(e) < {args.band:.12g})"
         )
-        self.options_box = {"x1_0": tuple(args.x1), "x2_0": tuple(args.x2)}
+        # psy-taliro's static inputs: one per state component, in the plant's order
+        names = system.state_names
+        self.options_box = dict(zip(names, (tuple(args.x1), tuple(args.x2)), strict=True))
         self.spec = rtamt.parse_dense(self.formula, {"e": 0})
         self.records: list[tuple[float, float, float, float]] = []  # (t, rho, x1_0, x2_0)
         self.start = time.perf_counter()
@@ -123,7 +125,7 @@ class TaliroProblem:
         def model(inputs: staliro.Inputs) -> Any:
             if time.perf_counter() - self.start > self.deadline:
                 raise _TimeUp
-            x0 = (float(inputs.static["x1_0"]), float(inputs.static["x2_0"]))
+            x0 = tuple(float(inputs.static[name]) for name in names)
             self._last_x0 = x0
             return run(x0)
 

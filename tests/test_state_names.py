@@ -148,3 +148,12 @@ def test_sweep_takes_the_exported_backends(renamed):
     )
     np.testing.assert_array_equal(given.settling_time, default.settling_time)
     assert given.meta["device_count"] == 1
+
+
+def test_worst_case_takes_the_exported_backends(renamed):
+    box = pj.ScenarioSampler(pj.BoxSampler(ranges=RANGES))
+    search = dict(objective="settling_time", method="random", budget=8, batch_size=8)
+    found = pj.worst_case(
+        renamed, box, options=OPTIONS, devices=pj.Devices(jax.devices()[:1]), **search
+    )
+    assert found.value == pj.worst_case(renamed, box, options=OPTIONS, **search).value

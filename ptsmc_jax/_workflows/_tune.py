@@ -30,6 +30,7 @@ from .._execute import (
     Workers,
     check_workers,
     fingerprint as run_fingerprint,
+    make_backend,
 )
 from .._loop._closed_loop import ClosedLoop
 from .._loop._describe import describe_system
@@ -77,7 +78,7 @@ def tune(
     epsilon_schedule: optax.Schedule | None = None,
     callback: Callback | None = None,
     resume: str | Path | None = None,
-    workers: int | None = None,
+    workers: int | Workers | None = None,
     progress: AbstractProgress | None = None,
 ) -> TuneResult:
     """Tune the gains of ``system`` on the `TuningLoss` of its rollout (docs/tuning.md).
@@ -105,7 +106,8 @@ def tune(
         resume: a folder where every batch is stored as it is evaluated; a run started again
             with the same folder, system, scenarios and configuration replays them and gives
             the result of an uninterrupted run (another configuration raises ``ValueError``).
-        workers: compute the training batch in that many pinned worker processes.
+        workers: compute the training batch in that many pinned worker processes (or in
+            those of a `Workers` backend).
         progress: receives a note when a run resumes.
 
     Returns:
@@ -122,7 +124,7 @@ def tune(
         raise ValueError("adversarial tuning alternates gradient steps: it needs a descent")
     store = _store(resume, problem, optimizer, epsilon_schedule, method, search, progress)
     run = TuningRun(problem, search, callback)
-    backend = Devices(jax.devices()[:1]) if workers is None else Workers(workers)
+    backend = Devices(jax.devices()[:1]) if workers is None else make_backend(None, workers)
     with backend:
         problem.backend = backend
         solution = run_search(
@@ -182,7 +184,7 @@ def _checked(system, config, optimizer, epsilon_schedule, callback, workers):
         check_callable("epsilon_schedule", epsilon_schedule)
     if callback is not None:
         check_callable("callback", callback)
-    if workers is not None:
+    if workers is not None and not isinstance(workers, Workers):
         check_workers(workers)
     if isinstance(system, str):
         system = paper_example(system)
@@ -285,7 +287,7 @@ def _result(problem, search, run, solution, u, end, surrogate_losses, workers) -
         if descends and config.gradient == "reverse"
         else None,
         "rollout_steps": step_count(0.0, config.t1, config.dt),
-        "workers": workers,
+        "workers": workers.count if isinstance(workers, Workers) else workers,
         "first_step_seconds": run.compile_time,
         "mean_step_seconds": float(np.mean(run.step_times)) if run.step_times else None,
         "step_seconds": [float(v) for v in run.step_times],

@@ -41,7 +41,9 @@ from .._execute import (
     AbstractEvaluation,
     AbstractProgress,
     ChunkStore,
+    Devices,
     Runner,
+    Workers,
     as_progress,
     execute,
     fingerprint,
@@ -326,8 +328,8 @@ def worst_case(
     chunk_size: int | None = None,
     time_limit: float | None = None,
     out: str | Path | None = None,
-    devices: Sequence[Any] | None = None,
-    workers: int | None = None,
+    devices: Sequence[Any] | Devices | None = None,
+    workers: int | Workers | None = None,
     progress: bool | AbstractProgress = False,
     config: Mapping[str, Any] | None = None,
     epsilon: float = 1e-2,
@@ -357,8 +359,8 @@ def worst_case(
         chunk_size: candidates per compiled call (default the batch).
         time_limit: stop after this many seconds (after the batch that passes it).
         out: a folder: every batch is stored (resumable) and worst.json, history.csv written.
-        devices: devices to compute on (default all).
-        workers: pinned CPU worker processes instead of devices.
+        devices: devices to compute on (default all), or a `Devices` backend.
+        workers: pinned CPU worker processes instead of devices (a count, or a `Workers`).
         progress: ``True`` for a bar over the budget, or an `AbstractProgress`.
         config: extra JSON-able data for worst.json (e.g. the command line).
         epsilon: the surrogate's switching width (``tanh(s / epsilon)``).
