@@ -3,6 +3,8 @@ samplers, search spaces, scenarios, result columns, tuning's box and the command
 that names its state otherwise goes through every workflow with its own names, and the single
 joint's spellings give the single joint's results bit for bit."""
 
+from typing import Any
+
 import jax
 import numpy as np
 import pytest
@@ -152,7 +154,9 @@ def test_sweep_takes_the_exported_backends(renamed):
 
 def test_worst_case_takes_the_exported_backends(renamed):
     box = pj.ScenarioSampler(pj.BoxSampler(ranges=RANGES))
-    search = dict(objective="settling_time", method="random", budget=8, batch_size=8)
+    search: dict[str, Any] = dict(
+        objective="settling_time", method="random", budget=8, batch_size=8
+    )
     found = pj.worst_case(
         renamed, box, options=OPTIONS, devices=pj.Devices(jax.devices()[:1]), **search
     )
