@@ -150,11 +150,6 @@ def check_x0(text: str, state_names: tuple[str, ...]) -> tuple[float, ...]:
     return values
 
 
-#: The single joint's default box of initial states (`BoxSampler`'s default), what a
-#: component that ``--x0-range`` does not name keeps.
-SINGLE_JOINT_BOX: dict[str, tuple[float, float]] = {"x1": (-1.5, 1.5), "x2": (-3.0, 3.0)}
-
-
 def add_x0_range_argument(parser: argparse.ArgumentParser) -> None:
     """``--x0-range NAME=LOW:HIGH`` (repeatable): the box of initial states, by the plant's
     state names."""
@@ -192,10 +187,14 @@ def parse_x0_ranges(items: list[str] | None) -> dict[str, tuple[float, float]] |
 
 
 def box_ranges(
-    ranges: dict[str, tuple[float, float]], state_names: tuple[str, ...], defaults: dict
+    ranges: dict[str, tuple[float, float]], state_names: tuple[str, ...]
 ) -> dict[str, tuple[float, float]]:
-    """``--x0-range``'s ranges in the plant's order; a component without one takes its
-    ``defaults`` entry (the single joint's default box), or is named as missing."""
+    """``--x0-range``'s ranges in the plant's order; a component without one keeps the range
+    of `BoxSampler`'s default box (the single joint's ``x1``, ``x2``), or is named as
+    missing."""
+    from .._scenarios._samplers import BoxSampler
+
+    defaults = dict(BoxSampler().ranges)
     unknown = [name for name in ranges if name not in state_names]
     if unknown:
         raise ValueError(

@@ -9,7 +9,6 @@ from pathlib import Path
 from .._core._names import APPROXIMATORS, CONTROLLERS, SAMPLER_NAMES
 from ._format import HelpFormatter
 from ._scenario import (
-    SINGLE_JOINT_BOX,
     add_scenario_arguments,
     add_x0_range_argument,
     box_ranges,
@@ -155,7 +154,7 @@ def run(args: argparse.Namespace) -> int:
             args.sampler or "box",
             x1_range=args.x1_range,
             x2_range=args.x2_range,
-            ranges=None if ranges is None else box_ranges(ranges, state_names, SINGLE_JOINT_BOX),
+            ranges=None if ranges is None else box_ranges(ranges, state_names),
             radius_min=args.radius_min,
             radius_max=args.radius_max,
         )

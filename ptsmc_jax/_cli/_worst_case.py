@@ -10,7 +10,6 @@ from pathlib import Path
 from .._core._names import APPROXIMATORS, CONTROLLERS, SEARCH_METHODS
 from ._format import HelpFormatter
 from ._scenario import (
-    SINGLE_JOINT_BOX,
     add_scenario_arguments,
     add_x0_range_argument,
     box_ranges,
@@ -155,7 +154,7 @@ def run(args: argparse.Namespace) -> int:
     initial = (
         FixedState(check_x0(args.x0, names))
         if args.x0 is not None
-        else BoxSampler(ranges=box_ranges(args.box, names, SINGLE_JOINT_BOX))
+        else BoxSampler(ranges=box_ranges(args.box, names))
     )
     space = ScenarioSampler(initial, build_parameter_sampler(args))
     if args.params is not None:
