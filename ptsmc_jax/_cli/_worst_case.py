@@ -83,7 +83,8 @@ def register(subparsers) -> None:
         type=float,
         default=None,
         metavar="SECONDS",
-        help="stop each method after this many seconds (default: none)",
+        help="stop each method after this many seconds; hybrid also splits its stages by "
+        "this time (default: none)",
     )
     parser.add_argument("--params", metavar="FILE", help="params.json overriding the gains")
     parser.add_argument("--workers", type=int, default=None, metavar="W", help="CPU workers")

@@ -5,7 +5,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from .._core._validation import check_integer
+from .._core._validation import check_integer, check_positive
 from ._cmaes import CMAES
 from ._gradient_ascent import GradientAscent
 from ._iterate import AbstractSearch, finite_badness
@@ -22,6 +22,7 @@ class HybridState(NamedTuple):
     sub_generation: int
     seen: np.ndarray  # every point told so far
     seen_badness: np.ndarray
+    elapsed_s: float = 0.0  # the search's wall time when the next batch is asked
 
 
 @dataclasses.dataclass
@@ -29,7 +30,14 @@ class Hybrid(AbstractSearch):
     """Screen by sampling, then refine: ``screen`` of the budget on uniform batches of
     ``batch_size``, ``cmaes`` on CMA-ES started at the best screened point (``sigma``), the
     rest on gradient ascent from the ``starts`` best points found so far (default
-    ``batch_size``, so every stage evaluates batches of one shape and compiles once)."""
+    ``batch_size``, so every stage evaluates batches of one shape and compiles once).
+
+    With a ``time_limit`` (seconds; ``worst_case(time_limit=...)`` and ``ptsmc worst-case
+    --time-limit`` pass theirs) the shares are also shares of that wall time: a stage ends when
+    its share of the budget *or* of the time is used, whichever comes first, so a search
+    stopped by the clock still refines instead of screening for most of it. Its stages then
+    depend on how fast the batches ran; an interrupted search resumes to the same stages all
+    the same (`AbstractSearch.clock`)."""
 
     budget: int = 1024
     batch_size: int = 64
@@ -38,6 +46,7 @@ class Hybrid(AbstractSearch):
     sigma: float = 0.1
     starts: int | None = None
     learning_rate: float = 0.02
+    time_limit: float | None = None
     name: str = "hybrid"
 
     def __post_init__(self):
@@ -48,6 +57,8 @@ class Hybrid(AbstractSearch):
                 f"screen = {self.screen}, cmaes = {self.cmaes} are not allowed: they are shares "
                 "of the budget with 0 < screen and screen + cmaes <= 1"
             )
+        if self.time_limit is not None:
+            check_positive("time_limit", self.time_limit)
 
     def init(self, seed: int, dims: int) -> HybridState:
         """Stage 1's state; the best points seen are kept for the later stages."""
@@ -68,6 +79,16 @@ class Hybrid(AbstractSearch):
         """Only the last stage's batches are gradient steps."""
         return state.stage == "gradient"
 
+    def clock(self, state: HybridState, elapsed_s: float) -> HybridState:
+        """Remember the search's wall time (only a ``time_limit`` makes it matter)."""
+        return state._replace(elapsed_s=float(elapsed_s))
+
+    def _spent(self, state: HybridState, share: float) -> bool:
+        """Whether ``share`` of the budget, or of the time limit, is used."""
+        if state.used >= share * self.budget:
+            return True
+        return self.time_limit is not None and state.elapsed_s >= share * self.time_limit
+
     def ask(self, state: HybridState, generation: int):
         """The current stage's batch (moving on to the next stage when its share is used)."""
         state = self._advance(state)
@@ -75,8 +96,7 @@ class Hybrid(AbstractSearch):
         return candidates, state._replace(sub_state=sub_state)
 
     def _advance(self, state: HybridState) -> HybridState:
-        used, budget = state.used, self.budget
-        if state.stage == "screen" and used >= self.screen * budget:
+        if state.stage == "screen" and self._spent(state, self.screen):
             best = state.seen[int(np.argmax(finite_badness(state.seen_badness)))]
             if self.cmaes > 0:
                 method: AbstractSearch = CMAES(
@@ -84,7 +104,7 @@ class Hybrid(AbstractSearch):
                 )
                 return self._start(state, "cmaes", method)
             state = state._replace(stage="cmaes")
-        if state.stage == "cmaes" and used >= (self.screen + self.cmaes) * budget:
+        if state.stage == "cmaes" and self._spent(state, self.screen + self.cmaes):
             starts = self.batch_size if self.starts is None else self.starts
             order = np.argsort(-finite_badness(state.seen_badness))[:starts]
             method = GradientAscent(
@@ -121,4 +141,4 @@ class Hybrid(AbstractSearch):
             **{k: getattr(self, k) for k in ("budget", "batch_size", "screen", "cmaes", "sigma")},
             "starts": self.starts,
             "learning_rate": self.learning_rate,
-        }
+        } | ({} if self.time_limit is None else {"time_limit": self.time_limit})

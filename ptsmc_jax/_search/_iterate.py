@@ -60,6 +60,14 @@ class AbstractSearch(abc.ABC):
     def ask(self, state: Any, generation: int) -> tuple[np.ndarray, Any]:
         """The next batch of candidates, shape ``(batch, dims)``."""
 
+    def clock(self, state: Any, elapsed_s: float) -> Any:
+        """The state told the search's wall time before a batch is asked (``elapsed_s``
+        seconds since the search started, summed over an interrupted run and its resumption).
+        Ignored by default; `Hybrid` with a ``time_limit`` splits its stages by it. On a
+        resumed run `run_search` passes the time each stored batch was asked at, so a method
+        that decides by the clock asks the stored batches again."""
+        return state
+
     def hints(self, state: Any, generation: int) -> dict[str, Any]:
         """What ``evaluate`` needs beyond the candidates (keyword arguments; none by default,
         `Descent` passes its step and the surrogate's ``epsilon``)."""
@@ -90,6 +98,11 @@ class AbstractSearch(abc.ABC):
         fields = dataclasses.asdict(self) if dataclasses.is_dataclass(self) else {}  # pyright: ignore
         return {"method": self.name, **fields}
 
+
+#: The columns of a stored batch that hold the search's clock when it was asked and when its
+#: evaluation ended (`AbstractSearch.clock`; a resumed run's clock and time limit go on from
+#: the stored times).
+CLOCK = ("asked_at_s", "evaluated_at_s")
 
 #: The result codes of `Solution.result` and what they mean.
 RESULTS = {
@@ -182,7 +195,9 @@ def run_search(
     gradients costs two evaluations per candidate. With a `ChunkStore` every batch is written
     as it comes, and a restarted run replays the stored batches through ``ask``/``tell``
     (checking the candidates are the stored ones) instead of evaluating them again, so it
-    ends where an uninterrupted run would. ``on_batch(generation, candidates, outputs,
+    ends where an uninterrupted run would. The search's clock, which ``time_limit`` bounds
+    and `AbstractSearch.clock` tells the method, counts the interrupted run's time too (stored
+    with every batch). ``on_batch(generation, candidates, outputs,
     state)`` is called after each batch is told (evaluated or replayed), with the state
     after the tell.
     """
@@ -195,6 +210,7 @@ def run_search(
     columns: dict[str, list[np.ndarray]] = {"candidates": [], "badness": [], "values": []}
     history: dict[str, list[float]] = {"evaluations": [], "wall_time_s": [], "best_value": []}
     evaluations, generation, best, replayed = 0, 0, -np.inf, 0
+    elapsed = 0.0  # the search's clock at this run's start: an interrupted run's time
     result = "budget"
     progress.start(0 if budget is None else int(budget), 0, description)
     try:
@@ -202,9 +218,16 @@ def run_search(
             if method.terminate(state):
                 result = "terminated"
                 break
-            if time_limit is not None and time.perf_counter() - start > time_limit:
+            now = elapsed + time.perf_counter() - start
+            if time_limit is not None and now > time_limit:
                 result = "time_limit"
                 break
+            replay = stored.get(generation, {})
+            if CLOCK[0] in replay:
+                # the interrupted run's clock, so that a method deciding by it asks the stored
+                # batch again
+                now = float(replay[CLOCK[0]][0])
+            state = method.clock(state, now)
             candidates, state = method.ask(state, generation)
             gradient_step = method.wants_gradient(state)
             cost = 2 if gradient_step else 1
@@ -222,10 +245,14 @@ def run_search(
                         "search proposes: use another --out or delete the folder"
                     )
                 replayed += 1
+                if CLOCK[1] in outputs:  # the search's clock goes on from the stored batch's end
+                    elapsed = float(outputs[CLOCK[1]][0]) - (time.perf_counter() - start)
             else:
                 hints = method.hints(state, generation)
                 outputs = dict(evaluate(candidates, gradient_step, **hints))
                 outputs["candidates"] = candidates
+                outputs[CLOCK[0]] = np.full(len(candidates), now)
+                outputs[CLOCK[1]] = np.full(len(candidates), elapsed + time.perf_counter() - start)
                 if store is not None:
                     store.save(generation, 0, len(candidates), outputs)
             badness = np.asarray(outputs["badness"], dtype=np.float64)

@@ -13,10 +13,13 @@ from ._random import RandomSearch
 METHODS = SEARCH_METHODS
 
 
-def make_method(name: str, *, budget: int, batch_size: int) -> AbstractSearch:
+def make_method(
+    name: str, *, budget: int, batch_size: int, time_limit: float | None = None
+) -> AbstractSearch:
     """The method called ``name`` over the unit cube, with ``batch_size`` candidates per
     batch where a method has batches (Nelder-Mead and descent evaluate one point at a time
-    and stop when the ``budget`` is spent)."""
+    and stop when the ``budget`` is spent). ``time_limit``: the search's, which splits
+    `Hybrid`'s stages by wall time too (the others only stop at it)."""
     if name == "random":
         return RandomSearch(batch_size=batch_size)
     if name == "sobol":
@@ -26,7 +29,7 @@ def make_method(name: str, *, budget: int, batch_size: int) -> AbstractSearch:
     if name == "gradient":
         return GradientAscent(starts=batch_size)
     if name == "hybrid":
-        return Hybrid(budget=budget, batch_size=max(2, batch_size))
+        return Hybrid(budget=budget, batch_size=max(2, batch_size), time_limit=time_limit)
     if name == "nelder-mead":
         return NelderMead(unit_cube=True)
     if name == "descent":

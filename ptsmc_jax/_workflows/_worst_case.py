@@ -357,7 +357,8 @@ def worst_case(
             bound; required for a controller without one, since from ``t0`` on the initial
             error alone falsifies it).
         chunk_size: candidates per compiled call (default the batch).
-        time_limit: stop after this many seconds (after the batch that passes it).
+        time_limit: stop after this many seconds (after the batch that passes it); a
+            ``"hybrid"`` search also splits its stages by this time (`Hybrid`).
         out: a folder: every batch is stored (resumable) and worst.json, history.csv written.
         devices: devices to compute on (default all), or a `Devices` backend.
         workers: pinned CPU worker processes instead of devices (a count, or a `Workers`).
@@ -396,7 +397,9 @@ def worst_case(
         )
     if isinstance(method, str):
         method_name = method
-        method = make_method(method, budget=int(budget), batch_size=int(batch_size))
+        method = make_method(
+            method, budget=int(budget), batch_size=int(batch_size), time_limit=time_limit
+        )
     else:
         check_instance("method", method, AbstractSearch, hint=f"or one of {METHODS}")
         method_name = method.name
