@@ -16,14 +16,19 @@ falsified), searched for its minimum by:
   psy-taliro's RTAMT one, ``staliro.specifications.rtamt.parse_dense`` (the discrete-time one
   rounds the sampling period to 0.01 s and fails at ``dt = 1e-3``). One evaluation at a time,
   in this process (psy-taliro's default);
-* ``ptsmc_jax.worst_case`` with ``random``, ``cmaes``, ``gradient`` and ``hybrid``: each batch
-  of ``--batch-size`` candidates is one vmapped compiled rollout, rho computed online.
+* ``ptsmc_jax.worst_case`` with ``random``, ``sobol``, ``cmaes``, ``gradient`` and ``hybrid``
+  (its stages split by the time limit): each batch of ``--batch-size`` candidates is one
+  vmapped compiled rollout, rho computed online.
 
 Every method gets the same wall-time budget, ``--seconds``: psy-taliro's model stops the run
 (an exception out of ``staliro.staliro``) at the first evaluation after it, ``worst_case`` stops
 at the first batch after it (``time_limit``). Everything is compiled before the clocks start
 (one ``simulate`` call for psy-taliro; one short ``worst_case`` call per method for the
-toolkit); the ``compile s`` column says what that cost, once per process.
+toolkit); the ``compile s`` column says what that cost, once per process. With
+``--cache DIR`` both sides compile through JAX's persistent compilation cache in ``DIR``
+(`ptsmc_jax.enable_compilation_cache`): run the command twice with the same folder, the first
+time empty (``cache cold``), for the compile cost a fresh process pays with a cold and with a
+warm cache.
 
 The table: rollouts and rollouts per second (a gradient step counts two per candidate, as
 ``worst_case`` counts them), the best robustness reached, the time to it, and for every method
@@ -57,7 +62,7 @@ from typing import Any
 
 import numpy as np
 
-TOOLKIT_METHODS = ("random", "cmaes", "gradient", "hybrid")
+TOOLKIT_METHODS = ("random", "sobol", "cmaes", "gradient", "hybrid")
 TALIRO_METHODS = ("UniformRandom", "DualAnnealing")
 
 
@@ -272,6 +277,13 @@ def main(argv: list[str] | None = None) -> int:
         help="comma-separated subset of " + ", ".join((*TALIRO_METHODS, *TOOLKIT_METHODS)),
     )
     parser.add_argument("--json", type=Path, default=None, help="also write the numbers here")
+    parser.add_argument(
+        "--cache",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="compile through the persistent compilation cache in DIR (default: none)",
+    )
     args = parser.parse_args(argv)
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
     unknown = set(methods) - {*TALIRO_METHODS, *TOOLKIT_METHODS}
@@ -289,6 +301,11 @@ def main(argv: list[str] | None = None) -> int:
     jax.config.update("jax_enable_x64", True)
     import ptsmc_jax as pt
 
+    cache = "off"
+    if args.cache is not None:
+        cache = "warm" if args.cache.is_dir() and any(args.cache.iterdir()) else "cold"
+        pt.enable_compilation_cache(args.cache)
+
     wall_start = time.perf_counter()
     system = pt.paper_example(args.controller, args.approximator)
     start = args.requirement_start
@@ -304,7 +321,7 @@ def main(argv: list[str] | None = None) -> int:
         f"band {args.band:g}, window from {start:g} s; {args.seconds:g} s per method; "
         f"{len(os.sched_getaffinity(0))} of {os.cpu_count()} CPUs, load average {load[0]:.1f}; "
         + ", ".join(f"{p} {v}" for p, v in versions.items())
-        + f", python {platform.python_version()}"
+        + f", python {platform.python_version()}; compilation cache {cache}"
     )
     print(f"$ {command}\n{header}", flush=True)
 
@@ -321,10 +338,9 @@ def main(argv: list[str] | None = None) -> int:
     per_eval = (time.perf_counter() - tick) / 3
     iterations = int(max(200, 4 * args.seconds / per_eval))  # never the limit: time is
     first_call: dict[str, float] = {}
-    # batches of the first calls: CMA-ES's jitted ask/tell compile again on generations 1 and 2
-    # (evosax's initial state is weakly typed, the state after tell is not); hybrid's 8
-    # batches reach its CMA-ES (3 generations) and gradient stages (8 starts: a new shape)
-    warm_budget = {"random": 1, "cmaes": 3, "gradient": 2, "hybrid": 8}
+    # batches of the first calls: three CMA-ES generations (its jitted ask and tell), two
+    # gradient steps; hybrid's 8 batches reach its CMA-ES and gradient stages
+    warm_budget = {"random": 1, "sobol": 1, "cmaes": 3, "gradient": 2, "hybrid": 8}
     for method in TOOLKIT_METHODS:
         if method != "random" and method not in methods:
             continue  # random's first call is the rollout's compile, which all of them share
@@ -353,22 +369,12 @@ def main(argv: list[str] | None = None) -> int:
             print(
                 f"# {row['method']}: {row['rollouts']} rollouts, best {row['best']:.6g}", flush=True
             )
-    rate = None
     for method in TOOLKIT_METHODS:
         if method not in methods:
             continue
-        budget = 10**9
-        if method == "hybrid":
-            # its stages are shares of the budget: size the budget to what fits in the time
-            # (random's rate; the gradient stage's rollouts cost more, so it is the one cut)
-            per_second = rate if rate is not None else 500.0
-            batches = max(8, int(per_second * args.seconds / args.batch_size))
-            budget = batches * args.batch_size
-        row = toolkit_search(system, space, args, method, args.seconds, budget, start)
+        # no budget: time is the limit, and hybrid splits its stages by it
+        row = toolkit_search(system, space, args, method, args.seconds, 10**9, start)
         row["compile_s"] = compile_s[method]
-        row["budget"] = budget if budget < 10**9 else None
-        if method == "random":
-            rate = row["rollouts"] / row["wall_s"]
         rows.append(row)
         print(f"# {row['method']}: {row['rollouts']} rollouts, best {row['best']:.6g}", flush=True)
 
@@ -421,7 +427,8 @@ def main(argv: list[str] | None = None) -> int:
             "header": header,
             "formula": taliro.formula,
             "requirement_start": start,
-            "arguments": vars(args) | {"json": str(args.json)},
+            "arguments": vars(args) | {"json": str(args.json), "cache": str(args.cache)},
+            "compilation_cache": cache,
             "versions": versions,
             "cpus": len(os.sched_getaffinity(0)),
             "load_average": [load[0], os.getloadavg()[0]],
