@@ -278,6 +278,28 @@ def test_sampled_data_holds_the_input_for_each_period(system):
         )
 
 
+def test_a_varied_sample_period_is_recorded_as_it_ran(system):
+    # periods drawn between 1.2 and 4.6 steps run as whole numbers of steps (1 to 5)
+    held = _set(system, "sampling", pj.SampledData(period=DT))
+    period = pj.ParameterRange("sampling.period", 1.2 * DT, 4.6 * DT)
+    result = _sweep(held, pj.ScenarioSampler(BOX, pj.ParameterSampler((period,))))
+    recorded = result.parameters["sampling.period"]
+    steps = recorded / DT
+    np.testing.assert_allclose(steps, np.round(steps), rtol=0, atol=1e-9)
+    assert len(set(np.round(steps))) >= 3  # the draws cover several periods
+    for i in range(0, N, 4):  # the recorded period, set by hand, is the rollout that ran
+        scenario = set_leaves(held, {"sampling.period": recorded[i]})
+        response = pj.simulate(
+            scenario, result.initial_states[i], t1=T1, dt=DT, save_every=None, throw=False
+        )
+        # (batched and single rollouts agree to rounding, as for the other leaves)
+        assert result.settling_time[i] == float(response.metrics.settling_time)
+        np.testing.assert_allclose(result.ise[i], float(response.metrics.ise), rtol=1e-10)
+        np.testing.assert_allclose(
+            result.chattering[i], float(response.metrics.chattering), rtol=1e-10
+        )
+
+
 def test_actuator_saturates_and_rate_limits(system):
     limited = _set(system, "actuator", pj.Actuator(limit=5.0))
     response = pj.simulate(limited, (1.0, 0.0), t1=T1, dt=DT)

@@ -16,6 +16,7 @@ what the continuous loop computes, step for step (Euler), bit for bit.
 """
 
 import math
+from typing import Any
 
 import equinox as eqx
 import jax.numpy as jnp
@@ -58,6 +59,13 @@ class Actuator(eqx.Module):
         return jnp.where(jnp.isfinite(self.rate_limit), limited, control)
 
 
+def hold_steps(period: Any, dt: Any, xp: Any = jnp) -> Any:
+    """The integration steps per sample of a sample ``period``, ``max(1, round(period / dt))``
+    (``xp``: ``jax.numpy``, or NumPy for the host's records of what ran): the period that runs
+    is ``hold_steps(period, dt) * dt``."""
+    return xp.maximum(1.0, xp.round(period / dt))
+
+
 class SampledData(eqx.Module):
     """Sampled-data control: the controller computed every ``period`` seconds (a multiple of
     the integration step) from ``x + noise * n`` (``n`` standard normal per state component,
@@ -79,7 +87,7 @@ class SampledData(eqx.Module):
 
     def hold_steps(self, dt: ArrayLike) -> Array:
         """The integration steps per sample, ``max(1, round(period / dt))``."""
-        return jnp.maximum(1.0, jnp.round(self.period / dt))
+        return hold_steps(self.period, dt)
 
     def check_step(self, dt: float) -> None:
         """Raise ``ValueError`` unless a concrete ``period`` is a multiple of ``dt``."""

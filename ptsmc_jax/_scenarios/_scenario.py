@@ -34,6 +34,7 @@ import numpy as np
 from jaxtyping import Array
 
 from .._core._validation import check_integer, check_real
+from .._physics._implementation import hold_steps
 from ._samplers import AbstractSampler, uniform_samples
 
 Design = Literal["random", "sobol", "lhs", "grid"]
@@ -445,6 +446,19 @@ def apply_scenario(
     if scenario.coordinates != "state":
         x0 = x0 + system.reference_state(t0, x0.dtype)
     return system, x0
+
+
+def leaves_as_run(leaves: Mapping[str, Any], dt: float) -> dict[str, Any]:
+    """Drawn leaf values (arrays, by path) as the loop runs them at step ``dt``: a varied
+    ``sampling.period`` becomes the period that runs, a whole number of steps
+    (``SampledData.hold_steps(dt) * dt``); every other leaf as drawn. Sweeps, searches and
+    tuning apply and record these values, so a result file says what ran (applying the rounded
+    period gives the same number of steps, so the rollout is the same)."""
+    run = dict(leaves)
+    if "sampling.period" in run:
+        period = np.asarray(run["sampling.period"])
+        run["sampling.period"] = (hold_steps(period, dt, np) * dt).astype(period.dtype)
+    return run
 
 
 #: The single joint's state: its result files keep the columns they always had.

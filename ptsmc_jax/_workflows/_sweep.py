@@ -59,6 +59,7 @@ from .._scenarios._scenario import (
     apply_scenario,
     as_scenario_sampler,
     initial_columns,
+    leaves_as_run,
     seed_paths,
     set_leaves,
     with_nominal_model,
@@ -384,6 +385,8 @@ def sweep(
 
     def items(start: int, stop: int):
         drawn = scenarios.sample(int(seed), np.arange(start, stop), n)
+        leaves = leaves_as_run(drawn.leaves, options.dt)
+        drawn = Scenario(drawn.initial_state, leaves, drawn.seed, drawn.coordinates)
         if not np.all(np.isfinite(drawn.initial_state)):
             raise ValueError(
                 f"the {scenarios.initial.name()} sampler gave non-finite initial states for "

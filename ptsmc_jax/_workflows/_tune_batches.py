@@ -16,6 +16,7 @@ from .._scenarios._scenario import (
     ParameterSampler,
     ScenarioSampler,
     as_scenario_sampler,
+    leaves_as_run,
 )
 from ._tune_config import TuneConfig
 
@@ -40,25 +41,29 @@ def sample_scenarios(
     """``(training, held_out)`` scenarios of ``sampler``: indices ``0 .. batch_size - 1`` and
     the next ``heldout_size`` of the same design and seed (``config.seed``), so the held-out
     scenarios are drawn from the same distribution and never trained on. Initial points in
-    error coordinates become plant states with the reference at ``t = 0``."""
+    error coordinates become plant states with the reference at ``t = 0``. The leaves are
+    the values that run (`leaves_as_run`): at the training step ``dt`` for the training
+    scenarios, at ``evaluation_dt`` for the held-out ones."""
     count = config.batch_size + config.heldout_size
     drawn = sampler.sample(config.seed, np.arange(count), count)
     points = np.asarray(drawn.initial_state, dtype=np.float64)
     if drawn.coordinates != "state":
-        reference = system.reference(0.0)
-        points = points + np.asarray([reference.position, reference.velocity], np.float64)
+        points = points + np.asarray(system.reference_state(0.0), np.float64)
 
-    def part(start: int, stop: int) -> dict[str, Any]:
+    def part(start: int, stop: int, dt: float) -> dict[str, Any]:
+        leaves = {name: values[start:stop] for name, values in drawn.leaves.items()}
         return {
             "initial_states": np.asarray(points[start:stop]),
             "parameters": {
-                name: np.asarray(values[start:stop], dtype=np.float64)
-                for name, values in drawn.leaves.items()
+                name: np.asarray(values, dtype=np.float64)
+                for name, values in leaves_as_run(leaves, dt).items()
             },
             "seeds": np.asarray(drawn.seed[start:stop], dtype=np.int32),
         }
 
-    return part(0, config.batch_size), part(config.batch_size, count)
+    return part(0, config.batch_size, config.dt), part(
+        config.batch_size, count, config.evaluation_dt
+    )
 
 
 def _as_scenario_sampler(

@@ -61,6 +61,7 @@ from .._scenarios._samplers import BoxSampler, FixedState
 from .._scenarios._scenario import (
     ParameterRange,
     ScenarioSampler,
+    leaves_as_run,
     scenario_record,
     set_leaves,
     with_nominal_model,
@@ -300,8 +301,9 @@ class WorstCaseResult:
 # ------------------------------------------------------------------------------- the search
 
 
-def _describe_point(space: SearchSpace, u: np.ndarray) -> dict[str, float]:
+def _describe_point(space: SearchSpace, u: np.ndarray, dt: float) -> dict[str, float]:
     x0, values = space.scenario(u[None, :])
+    values = leaves_as_run(values, dt)
     return scenario_record(space.state_names, x0[0], {name: v[0] for name, v in values.items()})
 
 
@@ -474,6 +476,7 @@ def worst_case(
 
     def evaluate(candidates: np.ndarray, with_gradient: bool) -> dict[str, np.ndarray]:
         x0, values = search_space.scenario(candidates)
+        values = leaves_as_run(values, options.dt)
         count = len(candidates)
         batch = {
             "points": np.asarray(x0, dtype=np.float64),
@@ -514,7 +517,7 @@ def worst_case(
     describe = lambda i: {
         "value": float(values[i]),
         "diverged": bool(np.isposinf(badness[i])),
-        "scenario": _describe_point(search_space, candidates[i]),
+        "scenario": _describe_point(search_space, candidates[i], options.dt),
     }
     diverged = bool(np.isposinf(badness[worst]))
     value = float(values[worst])
@@ -533,7 +536,7 @@ def worst_case(
     result = WorstCaseResult(
         objective=objective,
         value=value,
-        scenario=_describe_point(search_space, candidates[worst]),
+        scenario=_describe_point(search_space, candidates[worst], options.dt),
         diverged=diverged,
         falsified=falsified,
         bound=bound,
