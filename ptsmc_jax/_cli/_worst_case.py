@@ -62,7 +62,10 @@ def register(subparsers) -> None:
     add_x0_range_argument(parser)
     parser.add_argument("--objective", default="robustness", help=f"one of {OBJECTIVE_NAMES}")
     parser.add_argument(
-        "--method", default="hybrid", help=f"one or several (comma-separated) of {METHOD_NAMES}"
+        "--method",
+        default="cmaes",
+        help=f"one or several (comma-separated) of {METHOD_NAMES} (default cmaes: the soonest "
+        "to psy-taliro's best on both benchmark loops, docs/benchmarks.md)",
     )
     parser.add_argument("--budget", type=int, default=1024, metavar="N", help="rollouts per method")
     parser.add_argument("--batch", type=int, default=64, metavar="B", help="candidates per batch")

@@ -322,7 +322,7 @@ def worst_case(
     space: Any,
     *,
     objective: str = "robustness",
-    method: str | AbstractSearch = "hybrid",
+    method: str | AbstractSearch = "cmaes",
     budget: int = 1024,
     seed: int = 0,
     batch_size: int = 64,
@@ -346,9 +346,10 @@ def worst_case(
         objective: ``"robustness"`` (minimised) of "from ``options.requirement_start`` on,
             ``|e|`` stays below ``options.tolerance``", or a metric maximised: ``"settling_time"``,
             ``"reaching_time"``, ``"ise"``, ``"peak_u"``, ``"chattering"``.
-        method: ``"random"``, ``"sobol"``, ``"cmaes"``, ``"gradient"``, ``"hybrid"``,
-            ``"nelder-mead"``, ``"descent"`` (one point per batch, on the unit cube), or an
-            `AbstractSearch`.
+        method: ``"random"``, ``"sobol"``, ``"cmaes"`` (the default: of these, the soonest
+            to psy-taliro's best on both loops of ``benchmarks/bench_falsification.py``),
+            ``"gradient"``, ``"hybrid"``, ``"nelder-mead"``, ``"descent"`` (one point per
+            batch, on the unit cube), or an `AbstractSearch`.
         budget: the rollouts to spend (methods compare at equal cost).
         seed: the seed of the method (the same seed gives the same search).
         batch_size: candidates per batch (CMA-ES's population, gradient starts).
