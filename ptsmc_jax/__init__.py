@@ -112,6 +112,12 @@ if TYPE_CHECKING:
         signed_power as signed_power,
     )
     from ._physics._implementation import Actuator as Actuator, SampledData as SampledData
+    from ._physics._manipulator import (
+        AbstractManipulator as AbstractManipulator,
+        LumpedTwoLinkArm as LumpedTwoLinkArm,
+        ManipulatorPlant as ManipulatorPlant,
+        TwoLinkArm as TwoLinkArm,
+    )
     from ._physics._plant import (
         AbstractPlant as AbstractPlant,
         FunctionPlant as FunctionPlant,
