@@ -183,43 +183,15 @@ class AbstractManipulator(AbstractPlant):
 
 
 def _two_link_joint_bounds(p1: Array, p2: Array, p3: Array, friction_bounds: Array) -> JointVector:
-    """``sup over q2 of sum_j |M^{-1}_ij(q2)| Fbar_j`` for the two-link arm in closed form.
-
-    With ``c = cos q2`` and ``det M = p1 p2 - p3^2 c^2 > 0``,
-
-        M^{-1} = [[p2, -(p2 + p3 c)], [-(p2 + p3 c), p1 + p2 + 2 p3 c]] / det M
-
-    so each joint's bound is ``(alpha + beta c) / (p1 p2 - p3^2 c^2)`` on either side of the
-    kink ``p2 + p3 c = 0``. On ``c in [-1, 1]`` its supremum is attained at ``c = +-1``, at the
-    kink, or where the derivative's numerator ``beta p3^2 c^2 + 2 alpha p3^2 c + beta p1 p2``
-    vanishes; the bound is the largest value of the exact function over those candidates.
+    """``sup over q2 of sum_j |M^{-1}_ij(q2)| Fbar_j`` for the two-link arm: the larger of
+    its values at ``cos q2 = +1`` and ``-1`` (why: `LumpedTwoLinkArm.joint_disturbance_bounds`).
     """
     f1, f2 = friction_bounds[0], friction_bounds[1]
-
-    def bounds(c):
-        det = p1 * p2 - p3**2 * c**2
-        off = jnp.abs(p2 + p3 * c)
-        return jnp.stack(
-            [(p2 * f1 + off * f2) / det, (off * f1 + (p1 + p2 + 2 * p3 * c) * f2) / det]
-        )
-
-    ratio = p1 * p2 / p3**2
-    candidates = [jnp.ones_like(p1), -jnp.ones_like(p1), -p2 / p3]
-    for sign in (1.0, -1.0):  # the sign of p2 + p3 c
-        for alpha, beta in (
-            (p2 * f1 + sign * p2 * f2, sign * p3 * f2),
-            (sign * p2 * f1 + (p1 + p2) * f2, sign * p3 * f1 + 2 * p3 * f2),
-        ):
-            # beta c^2 + 2 alpha c + beta ratio = 0 (divided by p3^2 > 0)
-            linear = beta == 0
-            safe_beta = jnp.where(linear, 1.0, beta)
-            root = jnp.sqrt(jnp.maximum(alpha**2 - beta**2 * ratio, 0.0))
-            real = alpha**2 >= beta**2 * ratio
-            for branch in (root, -root):
-                stationary = jnp.where(linear, 0.0, (-alpha + branch) / safe_beta)
-                candidates.append(jnp.where(real | linear, stationary, 1.0))
-    c = jnp.clip(jnp.stack(candidates), -1.0, 1.0)
-    return jnp.max(bounds(c), axis=-1)
+    c = jnp.stack([jnp.ones_like(p1), -jnp.ones_like(p1)])
+    det = p1 * p2 - p3**2 * c**2
+    off = jnp.abs(p2 + p3 * c)
+    sums = jnp.stack([p2 * f1 + off * f2, off * f1 + (p1 + p2 + 2 * p3 * c) * f2]) / det
+    return jnp.max(sums, axis=-1)
 
 
 class LumpedTwoLinkArm(AbstractManipulator):
@@ -332,8 +304,16 @@ class LumpedTwoLinkArm(AbstractManipulator):
 
     def joint_disturbance_bounds(self) -> JointVector:
         """``sup over q2 of sum_j |M^{-1}_ij(q2)| Fbar_j`` per joint, in closed form: the
-        largest value over ``cos q2 = +-1``, the kink ``p2 + p3 cos q2 = 0`` and the stationary
-        points of each smooth piece."""
+        larger of the values with the arm stretched (``q2 = 0``) and folded (``q2 = pi``).
+
+        With ``c = cos q2``, ``M^{-1} = [[p2, -(p2 + p3 c)], [-(p2 + p3 c), p1 + p2 + 2 p3 c]]
+        / (p1 p2 - p3^2 c^2)``, so each sum is ``L(c) / Q(c)``, ``Q = p1 p2 - p3^2 c^2 > 0``,
+        ``L >= 0`` convex and linear on either side of the kink ``p2 + p3 c = 0``. Where
+        ``L = alpha + beta c``, the derivative's numerator is ``N = beta p3^2 c^2 + 2 alpha p3^2
+        c + beta p1 p2``, and where ``N = 0`` the second derivative is ``N'/Q^2 = 2 p3^2 L /
+        Q^2 > 0``: a minimum. At the kink the slope of ``L`` rises by ``2 p3 Fbar_j >= 0``, so
+        no maximum is there either, and the maximum over ``c in [-1, 1]`` is at ``c = +-1``.
+        """
         return _two_link_joint_bounds(self.p1, self.p2, self.p3, self.friction_bounds())
 
 
@@ -437,8 +417,9 @@ class TwoLinkArm(AbstractManipulator):
         )
 
     def joint_disturbance_bounds(self) -> JointVector:
-        """``sup over q2 of sum_j |M^{-1}_ij(q2)| Fbar_j`` per joint, in closed form (as
-        `LumpedTwoLinkArm.joint_disturbance_bounds`, with the rods' coefficients)."""
+        """``sup over q2 of sum_j |M^{-1}_ij(q2)| Fbar_j`` per joint, in closed form: the
+        larger of the values at ``q2 = 0`` and ``q2 = pi``, as
+        `LumpedTwoLinkArm.joint_disturbance_bounds` shows, with the rods' coefficients."""
         p1, p2, p3, _, _ = self._lumped()
         return _two_link_joint_bounds(p1, p2, p3, self.friction_bounds())
 
