@@ -47,18 +47,16 @@ def lagrangian():
     m1, m2, l1, l2, g0 = sp.symbols("m1 m2 l1 l2 g0", positive=True)
     q = [sp.Function("q1")(t), sp.Function("q2")(t)]
     # Centres of the rods in the vertical plane, q1 from the horizontal, q2 relative to link 1.
-    c1 = sp.Matrix([l1 / 2 * sp.cos(q[0]), l1 / 2 * sp.sin(q[0])])
-    c2 = sp.Matrix(
-        [
-            l1 * sp.cos(q[0]) + l2 / 2 * sp.cos(q[0] + q[1]),
-            l1 * sp.sin(q[0]) + l2 / 2 * sp.sin(q[0] + q[1]),
-        ]
-    )
-    v1, v2 = c1.diff(t), c2.diff(t)
+    c1 = [l1 / 2 * sp.cos(q[0]), l1 / 2 * sp.sin(q[0])]
+    c2 = [
+        l1 * sp.cos(q[0]) + l2 / 2 * sp.cos(q[0] + q[1]),
+        l1 * sp.sin(q[0]) + l2 / 2 * sp.sin(q[0] + q[1]),
+    ]
+    v1, v2 = [x.diff(t) for x in c1], [x.diff(t) for x in c2]
     w1, w2 = q[0].diff(t), q[0].diff(t) + q[1].diff(t)
     kinetic = (
-        m1 * v1.dot(v1) / 2
-        + m2 * v2.dot(v2) / 2
+        m1 * (v1[0] ** 2 + v1[1] ** 2) / 2
+        + m2 * (v2[0] ** 2 + v2[1] ** 2) / 2
         + (m1 * l1**2 / 12) * w1**2 / 2
         + (m2 * l2**2 / 12) * w2**2 / 2
     )
@@ -74,16 +72,21 @@ def lagrangian():
     for i in range(2):
         plain[q[i]] = qs[i]
     torque = [expr.subs(plain) for expr in torque]
-    mass = sp.Matrix(2, 2, lambda i, j: sp.expand(torque[i]).coeff(ddqs[j]))
+    mass = [[sp.expand(torque[i]).coeff(ddqs[j]) for j in range(2)] for i in range(2)]
     bias = [expr.subs({ddqs[0]: 0, ddqs[1]: 0}) for expr in torque]
-    christoffel = sp.Matrix(
-        2,
-        2,
-        lambda i, j: sum(
-            (mass[i, j].diff(qs[k]) + mass[i, k].diff(qs[j]) - mass[j, k].diff(qs[i])) / 2 * dqs[k]
-            for k in range(2)
-        ),
-    )
+    # C_ij = sum_k c_ijk q_k', c_ijk = (dM_ij/dq_k + dM_ik/dq_j - dM_jk/dq_i) / 2
+    christoffel = [
+        [
+            sum(
+                (mass[i][j].diff(qs[k]) + mass[i][k].diff(qs[j]) - mass[j][k].diff(qs[i]))
+                / 2
+                * dqs[k]
+                for k in range(2)
+            )
+            for j in range(2)
+        ]
+        for i in range(2)
+    ]
     energy = (kinetic + potential).subs(plain)
     params = (m1, m2, l1, l2, g0)
     return {
@@ -218,6 +221,7 @@ def _energy_drift(arm, x0, t1, dts):
             saveat=diffrax.SaveAt(steps=True),
             max_steps=max_steps,
         )
+        assert solution.ts is not None and solution.ys is not None
         energies = jax.vmap(energy)(solution.ys)
         finite = jnp.isfinite(solution.ts)
         change = jnp.where(finite, jnp.abs(energies - energy(x0)), 0.0)
@@ -581,7 +585,10 @@ def _fn(q):
         ),
         (
             lambda: pj.ManipulatorPlant(
-                mass_matrix_fn=None, coriolis_fn=_fn, gravity_fn=_fn, dof=2
+                mass_matrix_fn=None,  # pyright: ignore[reportArgumentType]
+                coriolis_fn=_fn,
+                gravity_fn=_fn,
+                dof=2,
             ),
             TypeError,
             r"mass_matrix_fn = None is not allowed: mass_matrix_fn must be callable",
@@ -593,7 +600,10 @@ def _fn(q):
         ),
         (
             lambda: pj.ManipulatorPlant(
-                mass_matrix_fn=_fn, coriolis_fn=_fn, gravity_fn=_fn, dof=2.0
+                mass_matrix_fn=_fn,
+                coriolis_fn=_fn,
+                gravity_fn=_fn,
+                dof=2.0,  # pyright: ignore[reportArgumentType]
             ),
             ValueError,
             r"dof = 2\.0 is not allowed: dof must be an integer",

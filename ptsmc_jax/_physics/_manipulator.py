@@ -248,7 +248,7 @@ class LumpedTwoLinkArm(AbstractManipulator):
         coefficients: Sequence[float] | ArrayLike,
         *,
         gravity: ArrayLike = 9.8,
-        damping: ArrayLike = 0.0,
+        damping: ArrayLike | Sequence[float] = 0.0,
         friction: JointFriction | list[AbstractFriction] | None = None,
     ) -> "LumpedTwoLinkArm":
         """The arm with ``(p1, p2, p3, p4, p5) = coefficients``."""
