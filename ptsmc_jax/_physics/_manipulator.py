@@ -70,7 +70,10 @@ def _check_per_joint(name: str, value: Array, dof: int) -> None:
 
 class AbstractManipulator(AbstractPlant):
     """A manipulator with ``dof`` joints, ``M(q) q'' + C(q, q') q' + G(q) + D q' + F(q') = tau``
-    plus the disturbance torque ``tau_d``, as the plant (5) with vector states.
+    plus a disturbance torque ``tau_d``, as the plant (5) with vector states: ``x1 = q``,
+    ``x2 = q'``, ``f(x) = -M^{-1}(C q' + G + D q')``, ``g(x) = M^{-1}`` and
+    ``psi = -M^{-1} F(q')``. Any other disturbance torque ``tau_d`` enters `vector_field` as the
+    acceleration ``external = M^{-1} tau_d``, as a disturbance enters every plant.
 
     The state is ``x = (q, q')`` stacked, length ``2 dof``, named
     ``("q1", ..., "qn", "dq1", ..., "dqn")`` (with ``dof = 1``: ``("q1", "dq1")``; the names
@@ -424,9 +427,9 @@ class TwoLinkArm(AbstractManipulator):
         return _two_link_joint_bounds(p1, p2, p3, self.friction_bounds())
 
 
-#: The number of configurations `ManipulatorPlant` takes the supremum over when no bound is
-#: asserted (a regular grid of about this many points over [-pi, pi)^n).
-BOUND_GRID_SIZE = 4096
+#: About how many configurations `ManipulatorPlant` takes the supremum over when no bound is
+#: asserted (a regular grid over [-pi, pi)^n).
+_BOUND_GRID_SIZE = 4096
 
 
 class ManipulatorPlant(AbstractManipulator):
@@ -437,7 +440,7 @@ class ManipulatorPlant(AbstractManipulator):
     ``disturbance_bounds`` is the user's asserted ``ell_i >= sup |psi_i|`` per joint (one number
     for every joint or one per joint), as `FunctionPlant`'s ``bound``. Without it
     (``None``), `joint_disturbance_bounds` takes the largest ``sum_j |M^{-1}_ij(q)| Fbar_j``
-    over a regular grid of about `BOUND_GRID_SIZE` configurations in ``[-pi, pi)^n``
+    over a regular grid of about 4096 configurations in ``[-pi, pi)^n``
     (``round(4096^(1/n))`` points per joint, at least 2): exact where ``M`` is constant, an
     estimate from below for revolute joints whose ``M`` varies, and no bound at all for
     prismatic joints, so assert it there.
@@ -483,7 +486,7 @@ class ManipulatorPlant(AbstractManipulator):
         configurations (see the class)."""
         if self.disturbance_bounds is not None:
             return jnp.broadcast_to(self.disturbance_bounds, (self.dof,))
-        points = max(2, round(BOUND_GRID_SIZE ** (1 / self.dof)))
+        points = max(2, round(_BOUND_GRID_SIZE ** (1 / self.dof)))
         axis = jnp.linspace(-math.pi, math.pi, points, endpoint=False)
         grid = jnp.stack(jnp.meshgrid(*([axis] * self.dof), indexing="ij"), axis=-1)
         configurations = grid.reshape(-1, self.dof)
