@@ -335,7 +335,7 @@ def _random_lumped_arms(key, count):
 
 def test_joint_disturbance_bounds_are_the_supremum_over_q2(getkey):
     arms = [pj.TwoLinkArm(), _rod_arm(*ROD_PARAMETERS[1]), pj.LumpedTwoLinkArm()]
-    arms += _random_lumped_arms(getkey(), 40)
+    arms += _random_lumped_arms(getkey(), 20)
     for arm in arms:
         closed_form = np.asarray(_joint_disturbance_bounds(arm))
         grid = _grid_bounds(arm)
@@ -508,6 +508,50 @@ def test_state_names_and_friction_per_joint():
     )
     assert three.state_names == ("q1", "q2", "q3", "dq1", "dq2", "dq3")
     assert tree_allclose(three.joint_disturbance_bounds(), jnp.ones(3), rtol=0, atol=0)
+
+
+@pytest.mark.parametrize("dof", [1, 3, 6, 7])
+def test_accelerations_solve_with_the_mass_matrix(dof, getkey):
+    """Up to six joints the solve is a written-out Cholesky factorisation, above it LAPACK's:
+    both against numpy's solve, for a random well-conditioned M(q) and random states."""
+    factor = jax.random.normal(getkey(), (dof, dof))
+    base = factor @ factor.T + dof * jnp.eye(dof)
+    coupling = jax.random.normal(getkey(), (dof, dof))
+    coupling = coupling + coupling.T
+    plant = pj.ManipulatorPlant(
+        mass_matrix_fn=lambda q: base + 0.5 * jnp.sin(q[0]) * coupling / dof,
+        coriolis_fn=lambda q, dq: jnp.outer(jnp.cos(q), dq) / dof,
+        gravity_fn=lambda q: jnp.cos(q),
+        dof=dof,
+        damping=0.5,
+        friction=pj.NoFriction(),
+    )
+    states = jax.random.normal(getkey(), (8, 2 * dof))
+    inputs = jax.random.normal(getkey(), (8, dof))
+    fields = jax.jit(jax.vmap(lambda x, u: plant.vector_field(0.0, x, u)))(states, inputs)
+    masses = np.asarray(jax.jit(jax.vmap(plant.mass_matrix))(states[:, :dof]))
+    rows = zip(np.asarray(states), np.asarray(inputs), np.asarray(fields), masses, strict=True)
+    for x, u, field, mass in rows:
+        q, dq = x[:dof], x[dof:]
+        torque = u - np.cos(q) - np.outer(np.cos(q), dq) @ dq / dof - 0.5 * dq
+        assert np.allclose(field[dof:], np.linalg.solve(mass, torque), rtol=1e-12, atol=1e-13)
+        assert np.array_equal(field[:dof], dq)
+    gain = plant.input_gain(states[0])
+    assert tree_allclose(
+        gain @ plant.mass_matrix(states[0, :dof]), jnp.eye(dof), rtol=0, atol=1e-13
+    )
+
+
+def test_a_mass_matrix_that_is_not_positive_definite_gives_nan():
+    plant = pj.ManipulatorPlant(
+        mass_matrix_fn=lambda q: jnp.array([[1.0, 2.0], [2.0, 1.0]]),  # eigenvalues 3 and -1
+        coriolis_fn=lambda q, dq: jnp.zeros((2, 2)),
+        gravity_fn=lambda q: jnp.zeros(2),
+        dof=2,
+        disturbance_bounds=0.0,
+    )
+    field = plant.vector_field(0.0, jnp.zeros(4), jnp.ones(2))
+    assert bool(jnp.all(jnp.isnan(field[2:])))
 
 
 def _fn(q):

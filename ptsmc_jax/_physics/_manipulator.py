@@ -68,6 +68,44 @@ def _check_per_joint(name: str, value: Array, dof: int) -> None:
         )
 
 
+#: Up to this many joints, `AbstractManipulator` solves with ``M`` by an unrolled Cholesky
+#: factorisation (`_solve_spd`); above, by ``jnp.linalg.solve``.
+_UNROLLED_SOLVE_MAX_DOF = 6
+
+
+def _solve_spd(matrix: JointMatrix, rhs: Array) -> Array:
+    """``M^{-1} b`` for a symmetric positive definite ``M`` (``b``: a vector or a matrix of
+    columns), by the factorisation ``M = L L^T`` and two triangular solves.
+
+    For up to `_UNROLLED_SOLVE_MAX_DOF` joints the factorisation is written out entry by entry
+    (the size is static), which XLA fuses into elementwise arithmetic over a batch of states:
+    ``jnp.linalg.solve`` instead calls LAPACK's LU once per matrix, which makes the two-link
+    arm's vector field about three times as expensive (benchmarks/bench_manipulator.py). The
+    written-out form reads only the lower triangle of ``M``, and a matrix that is not positive
+    definite gives NaN (a rollout reports it as diverged) instead of a finite wrong answer.
+    Differentiable.
+    """
+    n = matrix.shape[0]
+    if n > _UNROLLED_SOLVE_MAX_DOF:
+        return jnp.linalg.solve(matrix, rhs)
+    lower: list[list[Array]] = [[] for _ in range(n)]
+    for j in range(n):
+        pivot = jnp.sqrt(matrix[j, j] - sum((lower[j][k] ** 2 for k in range(j)), 0.0))
+        lower[j].append(pivot)
+        for i in range(j + 1, n):
+            entry = matrix[i, j] - sum((lower[i][k] * lower[j][k] for k in range(j)), 0.0)
+            lower[i].append(entry / pivot)
+    forward: list[Array] = []
+    for i in range(n):
+        partial = sum((lower[i][k] * forward[k] for k in range(i)), 0.0)
+        forward.append((rhs[i] - partial) / lower[i][i])
+    solution: list[Array] = [jnp.zeros_like(rhs[0])] * n
+    for i in reversed(range(n)):
+        partial = sum((lower[k][i] * solution[k] for k in range(i + 1, n)), 0.0)
+        solution[i] = (forward[i] - partial) / lower[i][i]
+    return jnp.stack(solution)
+
+
 class AbstractManipulator(AbstractPlant):
     """A manipulator with ``dof`` joints, ``M(q) q'' + C(q, q') q' + G(q) + D q' + F(q') = tau``
     plus a disturbance torque ``tau_d``, as the plant (5) with vector states: ``x1 = q``,
@@ -85,8 +123,9 @@ class AbstractManipulator(AbstractPlant):
     ``C(q, q')``, ``gravity_torque`` ``G(q)`` and ``joint_disturbance_bounds``, and hold
     ``damping`` (``D = diag(d_i)``, one value for every joint or one per joint) and ``friction``
     (``F_i(q_i')``, one `AbstractFriction` for every joint or a tuple with one per joint).
-    ``M^{-1}`` is always applied by a linear solve (``jnp.linalg.solve``), never formed and
-    multiplied, so that the accelerations are as accurate as the solve and differentiable.
+    ``M^{-1}`` is always applied by a linear solve, never formed and multiplied: by the Cholesky
+    factorisation ``M = L L^T`` written out entry by entry for up to six joints (which XLA
+    fuses over a batch of states), by ``jnp.linalg.solve`` above; differentiable either way.
     """
 
     dof: eqx.AbstractVar[int]
@@ -153,17 +192,17 @@ class AbstractManipulator(AbstractPlant):
     def drift(self, x: JointState) -> JointVector:
         """``f(x) = -M^{-1}(C q' + G + D q')``."""
         q, dq = self.split_state(x)
-        return -jnp.linalg.solve(self.mass_matrix(q), self._bias_torque(q, dq))
+        return -_solve_spd(self.mass_matrix(q), self._bias_torque(q, dq))
 
     def input_gain(self, x: JointState) -> JointMatrix:
         """``g(x) = M(q)^{-1}``, an n x n matrix (solved against the identity)."""
         q, _ = self.split_state(x)
-        return jnp.linalg.solve(self.mass_matrix(q), jnp.eye(self.dof, dtype=q.dtype))
+        return _solve_spd(self.mass_matrix(q), jnp.eye(self.dof, dtype=q.dtype))
 
     def disturbance(self, t: ArrayLike, x: JointState) -> JointVector:
         """``psi = -M^{-1} F(q')``."""
         q, dq = self.split_state(x)
-        return -jnp.linalg.solve(self.mass_matrix(q), self.friction_torque(dq))
+        return -_solve_spd(self.mass_matrix(q), self.friction_torque(dq))
 
     def disturbance_bound(self) -> Array:
         """``ell`` of Assumption 1 for the vector ``psi``: ``max_i |psi_i| <= ell``, the largest
@@ -179,7 +218,7 @@ class AbstractManipulator(AbstractPlant):
         ``external`` an added disturbance of the acceleration (as for `AbstractPlant`)."""
         q, dq = self.split_state(x)
         torque = jnp.broadcast_to(u, (self.dof,)) - self._bias_torque(q, dq)
-        acceleration = jnp.linalg.solve(self.mass_matrix(q), torque - self.friction_torque(dq))
+        acceleration = _solve_spd(self.mass_matrix(q), torque - self.friction_torque(dq))
         if external is not None:
             acceleration = acceleration + external
         return jnp.concatenate([dq, acceleration])
@@ -493,7 +532,7 @@ class ManipulatorPlant(AbstractManipulator):
         friction_bounds = self.friction_bounds()
 
         def row_sums(q):
-            inverse = jnp.linalg.solve(self.mass_matrix(q), jnp.eye(self.dof, dtype=q.dtype))
+            inverse = _solve_spd(self.mass_matrix(q), jnp.eye(self.dof, dtype=q.dtype))
             return jnp.abs(inverse) @ friction_bounds
 
         return jnp.max(jax.vmap(row_sums)(configurations), axis=0)
