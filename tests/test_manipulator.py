@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 import sympy as sp
 from helpers import tree_allclose
+from scipy.integrate import solve_ivp
 
 import ptsmc_jax as pj
 
@@ -249,6 +250,64 @@ def test_energy_is_conserved_without_damping_friction_or_input(lagrangian):
     # Tsit5 is of order 5: the drift falls about 32-fold per halving of dt.
     assert np.all(orders > 4.0), (drifts, orders)
     assert np.all(orders < 6.5), (drifts, orders)
+
+
+def test_open_loop_arm_agrees_with_solve_ivp_on_the_symbolic_equations(lagrangian):
+    """The model under diffrax's Tsit5 against scipy's DOP853 on the symbolic Euler-Lagrange
+    equations, with damping, smooth friction and a sinusoidal torque on each joint."""
+    params = ROD_PARAMETERS[1]
+    smoothing, damping = 0.05, np.array([1.0, 0.5])
+    arm = _rod_arm(
+        *params, damping=tuple(damping), friction=pj.SmoothStribeckFriction(smoothing=smoothing)
+    )
+    x0 = np.array([0.3, -0.8, 1.0, 2.0])
+    t1 = 2.0
+
+    def torque(t):
+        return np.array([2.0 * np.sin(3.0 * t), 1.0 * np.cos(2.0 * t)])
+
+    def friction(v):  # (48)-(49) smoothed, written out in numpy
+        smooth_sign = np.tanh(v / smoothing)
+        sigma = 1 / (1 + np.exp(-(np.abs(v) - 0.025) / smoothing))
+        coulomb = 0.6 * np.exp(-3.5 * np.abs(v)) * smooth_sign
+        return sigma * coulomb + (1 - sigma) * 1.0 * smooth_sign
+
+    def rhs(t, x):
+        q, dq = x[:2], x[2:]
+        mass = np.asarray(lagrangian["mass"](q, params), dtype=float)
+        bias = np.asarray(lagrangian["bias"](q, dq, params), dtype=float)
+        ddq = np.linalg.solve(mass, torque(t) - bias - damping * dq - friction(dq))
+        return np.concatenate([dq, ddq])
+
+    reference = solve_ivp(rhs, (0.0, t1), x0, method="DOP853", rtol=1e-11, atol=1e-12)
+    assert reference.success
+
+    def field(t, x, args):
+        u = jnp.stack([2.0 * jnp.sin(3.0 * t), 1.0 * jnp.cos(2.0 * t)])
+        return arm.vector_field(t, x, u)
+
+    solution = jax.jit(
+        lambda x0: (
+            diffrax.diffeqsolve(
+                diffrax.ODETerm(field),
+                diffrax.Tsit5(),
+                t0=0.0,
+                t1=t1,
+                dt0=2.5e-4,
+                y0=x0,
+                stepsize_controller=diffrax.ConstantStepSize(),
+                max_steps=8001,
+            ).ys
+        )
+    )(jnp.asarray(x0))
+    assert solution is not None
+    # Tsit5's error is 1.4e-8 at dt = 1e-3, 2.2e-9 at 5e-4, 6.9e-10 at 2.5e-4: less than its
+    # order 5, as the smoothed friction is only once differentiable at q' = 0 (two reversals
+    # of each velocity here); DOP853's is about 1e-11. The states move by order 1.
+    assert tree_allclose(solution[-1], reference.y[:, -1], rtol=0, atol=2e-9), (
+        solution[-1] - reference.y[:, -1]
+    )
+    assert float(np.max(np.abs(reference.y[:, -1] - x0))) > 0.5
 
 
 def _rod_coefficients(m1, m2, l1, l2):
