@@ -70,6 +70,14 @@ class ClosedLoop(eqx.Module):
     sampled-data (zero-order hold, measurement noise; `SampledData`). Metrics and the
     observed ``control`` are those of the true plant and the applied input.
 
+    ``discretisation`` is how the controller's reaching law meets the time grid:
+    ``"explicit"`` (the default) evaluates ``r(s)`` at the sample, ``"implicit"`` applies the
+    backward-Euler term ``r_h(s)`` of a step ``h`` (`implicit_reaching_term`), with ``h`` the
+    integration step, or the sample period under sampled-data control. The step reaches the
+    controller as the ``step`` argument of `evaluate` and `update`, which the rollout gives.
+    ``anti_windup = "freeze"`` stops the adaptive law while the actuator saturates the
+    commanded input (conditional integration; docs: Numerics); ``"none"`` adapts throughout.
+
     Every gain is an array leaf, so a ``ClosedLoop`` can be vmapped over or differentiated
     with respect to without recompiling the rollout.
     """
@@ -84,6 +92,8 @@ class ClosedLoop(eqx.Module):
     disturbance: AbstractDisturbance = eqx.field(default_factory=NoDisturbance)
     actuator: Actuator = eqx.field(default_factory=Actuator)
     sampling: SampledData | None = None
+    discretisation: Literal["explicit", "implicit"] = eqx.field(static=True, default="explicit")
+    anti_windup: Literal["none", "freeze"] = eqx.field(static=True, default="none")
 
     def __check_init__(self):
         for name, part, kind, hint in (
@@ -108,6 +118,15 @@ class ClosedLoop(eqx.Module):
                 "actuator.rate_limit is not allowed without sampling: a rate limit acts between "
                 "control samples; give sampling=SampledData(period=dt) for a controller at the "
                 "integration rate"
+            )
+        if self.discretisation not in ("explicit", "implicit"):
+            raise ValueError(
+                f"discretisation = {self.discretisation!r} is not allowed: use 'explicit' or "
+                "'implicit'"
+            )
+        if self.anti_windup not in ("none", "freeze"):
+            raise ValueError(
+                f"anti_windup = {self.anti_windup!r} is not allowed: use 'none' or 'freeze'"
             )
         if self.approximator_input not in ("state", "error"):
             raise ValueError(
@@ -179,9 +198,10 @@ class ClosedLoop(eqx.Module):
             )
         return ClosedLoopState(plant=x0, approximator=parameters, held=held)
 
-    def _control(self, t: ArrayLike, measured: State, parameters: PyTree):
+    def _control(self, t: ArrayLike, measured: State, parameters: PyTree, step=None):
         """The controller (24) and the adaptive law (34)-(37) on the state ``measured``:
-        ``(reference, output, fhat, rates)``."""
+        ``(reference, output, fhat, rates)``; ``step`` is the implicit discretisation's ``h``
+        (ignored, and the law explicit, for ``discretisation = "explicit"``)."""
         approximator = eqx.combine(parameters, self._static_approximator())
         reference = self.reference(t)
         e = measured[0] - reference.position
@@ -190,8 +210,14 @@ class ClosedLoop(eqx.Module):
         # One forward-and-reverse pass gives fhat and dfhat/dtheta for the adaptive law.
         fhat, gradient = eqx.filter_value_and_grad(lambda a: a(delta))(approximator)
         gain = self.nominal_plant.input_gain(measured)
-        output = self.controller(e, edot, reference.acceleration, fhat, gain)
+        if self.discretisation == "implicit" and step is not None:
+            output = self.controller(e, edot, reference.acceleration, fhat, gain, step=step)
+        else:
+            output = self.controller(e, edot, reference.acceleration, fhat, gain)
         rates = eqx.filter(self.adaptation.from_gradient(gradient, output.sliding), eqx.is_array)
+        if self.anti_windup == "freeze":
+            saturated = jnp.abs(output.control) > self.actuator.limit
+            rates = jax.tree.map(lambda rate: jnp.where(saturated, 0.0, rate), rates)
         return reference, output, fhat, rates
 
     def _plant_rate(self, t: ArrayLike, x: State, control: ArrayLike) -> State:
@@ -200,17 +226,20 @@ class ClosedLoop(eqx.Module):
             return self.plant.vector_field(t, x, control)
         return self.plant.vector_field(t, x, control, external=self.disturbance(t, x))
 
-    def evaluate(self, t: ArrayLike, state: ClosedLoopState) -> tuple[ClosedLoopState, Observation]:
+    def evaluate(
+        self, t: ArrayLike, state: ClosedLoopState, step: ArrayLike | None = None
+    ) -> tuple[ClosedLoopState, Observation]:
         """Return the state derivative and the observed signals at ``(t, state)``.
 
-        Continuous control computes (24) at ``(t, x)``; sampled-data control applies what it
-        holds (`update` takes the samples). Raises ``ValueError`` if a controller gain is not
-        a scalar (`AbstractController.check_scalar_gains`).
+        Continuous control computes (24) at ``(t, x)``, with ``step`` the integration step
+        ``h`` of the implicit discretisation (unused by the explicit one); sampled-data
+        control applies what it holds (`update` takes the samples). Raises ``ValueError`` if a
+        controller gain is not a scalar (`AbstractController.check_scalar_gains`).
         """
         self.controller.check_scalar_gains()
         x = state.plant
         if state.held is None:
-            reference, output, fhat, rates = self._control(t, x, state.approximator)
+            reference, output, fhat, rates = self._control(t, x, state.approximator, step)
             control, sliding = self.actuator.saturate(output.control), output.sliding
             held_rate = None
         else:
@@ -232,7 +261,8 @@ class ClosedLoop(eqx.Module):
     def update(self, t: ArrayLike, dt: ArrayLike, state: ClosedLoopState) -> ClosedLoopState:
         """Sampled-data control's discrete step at the start of every integration step: at a
         sample instant (every `SampledData.hold_steps` steps) compute (24) from the noisy
-        measurement, rate-limit and saturate it, and hold it; otherwise count down."""
+        measurement, rate-limit and saturate it, and hold it; otherwise count down. The
+        implicit discretisation's step is the sample period."""
         sampling, held = self.sampling, state.held
         if sampling is None or held is None:
             return state
@@ -241,7 +271,7 @@ class ClosedLoop(eqx.Module):
         key = jax.random.fold_in(jax.random.key(sampling.seed), held.count.astype(jnp.int32))
         noise = jax.random.normal(key, x.shape, x.dtype)
         measured = x + sampling.noise * noise
-        _, output, fhat, rates = self._control(t, measured, state.approximator)
+        _, output, fhat, rates = self._control(t, measured, state.approximator, steps * dt)
         control = self.actuator.limit_rate(output.control, held.control, steps * dt)
         sampled = Held(
             control=self.actuator.saturate(control),
@@ -266,17 +296,20 @@ class ClosedLoop(eqx.Module):
             self._check_rate_limit()
 
     def vector_field(self, t: ArrayLike, state: ClosedLoopState, args=None) -> ClosedLoopState:
-        """The closed-loop right-hand side, in diffrax's ``(t, y, args)`` convention."""
-        return self.evaluate(t, state)[0]
+        """The closed-loop right-hand side, in diffrax's ``(t, y, args)`` convention; ``args``
+        is the integration step ``h`` of the implicit discretisation (or ``None``)."""
+        return self.evaluate(t, state, args)[0]
 
     @staticmethod
     def monitored(state: ClosedLoopState) -> State:
         """The part of the state a rollout checks for divergence: the plant state ``x``."""
         return state.plant
 
-    def observe(self, t: ArrayLike, state: ClosedLoopState) -> Observation:
-        """The observed signals at ``(t, state)``."""
-        return self.evaluate(t, state)[1]
+    def observe(
+        self, t: ArrayLike, state: ClosedLoopState, step: ArrayLike | None = None
+    ) -> Observation:
+        """The observed signals at ``(t, state)`` (``step`` as in `evaluate`)."""
+        return self.evaluate(t, state, step)[1]
 
     def rollout(self, x0: ArrayLike, **options: Any) -> Rollout:
         """`integrate` this closed loop from the plant state ``x0`` (``options`` as there).
@@ -284,10 +317,12 @@ class ClosedLoop(eqx.Module):
         The one place where a closed loop meets the engine: `simulate` and `sweep` both call
         it, so both check divergence on the plant state (`monitored`).
         """
+        step = options.get("dt") if self.discretisation == "implicit" else None
         return integrate(
             self.vector_field,
-            self.observe,
+            lambda t, state: self.observe(t, state, step),
             self.initial_state(x0),
+            args=step,
             monitor=self.monitored,
             update=None if self.sampling is None else self.update,
             **options,

@@ -12,7 +12,8 @@ from jaxtyping import Array, ArrayLike
 
 from .._core._validation import check_instance, check_interval, check_positive, real_array
 from ._constraints import Declarations, ParameterInfo, parameter
-from ._functions import AbstractSwitching, HardSign, signed_power
+from ._functions import AbstractSwitching, HardSign, abs_power, signed_power
+from ._implicit import implicit_reaching_term
 from ._reaching import (
     SWITCHING_HINT,
     AbstractReachingLaw,
@@ -103,8 +104,16 @@ class AbstractController(eqx.Module):
         reference_acceleration: ArrayLike,
         fhat: ArrayLike,
         input_gain: ArrayLike,
+        step: ArrayLike | None = None,
     ) -> ControlOutput:
-        """Return ``(u, s)``."""
+        """Return ``(u, s)``.
+
+        ``step`` ``None`` (the default) applies the reaching law ``r(s)`` as written (the
+        explicit discretisation, what an explicit integrator then steps). A step ``h`` [s]
+        applies its backward-Euler counterpart ``r_h(s)`` instead
+        (`implicit_reaching_term`): the term that brings the predicted next sliding variable
+        to the solution of ``s_next = s - h r(s_next)`` (docs: Numerics).
+        """
 
 
 class SlidingModeController(AbstractController):
@@ -159,15 +168,23 @@ class SlidingModeController(AbstractController):
         reference_acceleration: ArrayLike,
         fhat: ArrayLike,
         input_gain: ArrayLike,
+        step: ArrayLike | None = None,
     ) -> ControlOutput:
-        """``(u, s)`` of (24)."""
+        """``(u, s)`` of (24); with a ``step`` ``h``, ``r(s)`` becomes ``r_h(s)``.
+
+        The equivalent part cancels the known part of ``s'`` (where the saturation (10) is
+        inactive), so the prediction of the next sliding variable is ``s`` itself and one
+        step of ``s' = -r(s)`` is what the backward-Euler term solves.
+        """
         reference_acceleration = jnp.asarray(reference_acceleration)
         fhat, input_gain = jnp.asarray(fhat), jnp.asarray(input_gain)
         s = self.surface(e, edot)
         rate = self.surface.rate_terms(e, edot, self.saturation_bound)
-        acceleration = (
-            reference_acceleration - fhat - rate.singular - rate.regular - self.reaching_law(s)
-        )
+        if step is None:
+            reaching = self.reaching_law(s)
+        else:
+            reaching = implicit_reaching_term(self.reaching_law, s, step)
+        acceleration = reference_acceleration - fhat - rate.singular - rate.regular - reaching
         return ControlOutput(control=acceleration / input_gain, sliding=s)
 
 
@@ -369,13 +386,29 @@ class TerminalSlidingModeController(AbstractController):
         reference_acceleration: ArrayLike,
         fhat: ArrayLike,
         input_gain: ArrayLike,
+        step: ArrayLike | None = None,
     ) -> ControlOutput:
-        """``(u, s)`` of the non-singular terminal SMC."""
+        """``(u, s)`` of the non-singular terminal SMC; with a ``step`` ``h``, ``r(s)``
+        becomes ``r_(mu h)(s)``.
+
+        Here ``s' = -mu r(s)`` with ``mu = (p/(q beta)) |e'|^(p/q - 1) >= 0``, held over the
+        step, so the backward-Euler step of ``s`` has the length ``mu h``; where ``mu = 0``
+        (``e' = 0``) the step does not move ``s`` and ``r(s)`` is kept.
+        """
         reference_acceleration, fhat = jnp.asarray(reference_acceleration), jnp.asarray(fhat)
         s = self.sliding_variable(e, edot)
         ratio = self.p / self.q
         equivalent = self.beta * signed_power(edot, 2 - ratio) / ratio
-        acceleration = reference_acceleration - fhat - equivalent - self.reaching_law(s)
+        if step is None:
+            reaching = self.reaching_law(s)
+        else:
+            mobility = ratio * abs_power(edot, ratio - 1) / self.beta
+            local = jnp.asarray(step) * mobility
+            moving = local > 0
+            safe = jnp.where(moving, local, jnp.ones_like(local))
+            implicit = implicit_reaching_term(self.reaching_law, s, safe)
+            reaching = jnp.where(moving, implicit, self.reaching_law(s))
+        acceleration = reference_acceleration - fhat - equivalent - reaching
         return ControlOutput(control=acceleration / input_gain, sliding=s)
 
 

@@ -30,8 +30,14 @@ class AbstractReachingLaw(eqx.Module):
         check_instance("switching", self.switching, AbstractSwitching, hint=SWITCHING_HINT)
 
     @abc.abstractmethod
+    def continuous(self, s: ArrayLike) -> Array:
+        """``c(s) = r(s) - k sign(s)``: the reaching term without its switching part, odd and
+        nondecreasing in ``s`` (what the implicit discretisation's scalar root needs,
+        `implicit_reaching_term`)."""
+
     def __call__(self, s: ArrayLike) -> Array:
-        """The reaching term ``r(s)``."""
+        """The reaching term ``r(s) = c(s) + k switching(s)``, ``k`` the switching gain."""
+        return self.continuous(s) + self.switching_gain * self.switching(s)
 
     @property
     @abc.abstractmethod
@@ -71,10 +77,9 @@ class PredefinedTimeReachingLaw(AbstractReachingLaw):
         check_positive("beta", self.beta)
         check_nonnegative("K", self.K)
 
-    def __call__(self, s: ArrayLike) -> Array:
-        """``phi(s; T2, eta2) + K sign(s)`` (25)."""
-        phi = predefined_time_law(s, T=self.T2, eta=self.eta2, alpha=self.alpha, beta=self.beta)
-        return phi + self.K * self.switching(s)
+    def continuous(self, s: ArrayLike) -> Array:
+        """``phi(s; T2, eta2)`` of (25)."""
+        return predefined_time_law(s, T=self.T2, eta=self.eta2, alpha=self.alpha, beta=self.beta)
 
     @property
     def switching_gain(self) -> Array:
@@ -111,16 +116,12 @@ class FixedTimeReachingLaw(AbstractReachingLaw):
         check_interval("v2", self.v2, lower=1.0)
         check_nonnegative("D2", self.D2)
 
-    def __call__(self, s: ArrayLike) -> Array:
-        """The reaching term of (51)."""
+    def continuous(self, s: ArrayLike) -> Array:
+        """``xi3 |s|^l3 sign(s) + xi4 |s|^l4 sign(s)`` of (51)."""
         s_abs = jnp.abs(jnp.asarray(s))
         l3 = switching_exponent(s_abs, self.v1)
         l4 = switching_exponent(s_abs, self.v2)
-        return (
-            self.xi3 * signed_power(s, l3)
-            + self.xi4 * signed_power(s, l4)
-            + self.D2 * self.switching(s)
-        )
+        return self.xi3 * signed_power(s, l3) + self.xi4 * signed_power(s, l4)
 
     @property
     def switching_gain(self) -> Array:
@@ -139,9 +140,9 @@ class ConstantRateReachingLaw(AbstractReachingLaw):
         check_nonnegative("rate", self.rate)
         check_nonnegative("K", self.K)
 
-    def __call__(self, s: ArrayLike) -> Array:
-        """``k s + K sign(s)``."""
-        return self.rate * s + self.K * self.switching(s)
+    def continuous(self, s: ArrayLike) -> Array:
+        """``k s``."""
+        return self.rate * jnp.asarray(s)
 
     @property
     def switching_gain(self) -> Array:

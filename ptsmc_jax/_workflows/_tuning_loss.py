@@ -126,10 +126,10 @@ def _trajectory(
         )
 
     def vector_field(t, y, args):
-        derivative, observation = system.evaluate(t, y[0])
+        derivative, observation = system.evaluate(t, y[0], dt)
         return derivative, integrands(t, y[0], observation, y[1][5])
 
-    observe = (lambda t, y: system.observe(t, y[0])) if with_metrics else _zero_observation
+    observe = (lambda t, y: system.observe(t, y[0], dt)) if with_metrics else _zero_observation
     state0 = system.initial_state(x0)
     y0 = (state0, tuple(jnp.zeros((), x0.dtype) for _ in range(6)))
     rollout = integrate(
@@ -149,9 +149,9 @@ def _trajectory(
     final_state, sums = rollout.final_state
     sums = jnp.stack(sums)
     zero = jnp.zeros((), x0.dtype)
-    first = jnp.stack(integrands(zero, state0, system.observe(zero, state0), zero))
+    first = jnp.stack(integrands(zero, state0, system.observe(zero, state0, dt), zero))
     last = jnp.stack(
-        integrands(zero + t1, final_state, system.observe(zero + t1, final_state), sums[5])
+        integrands(zero + t1, final_state, system.observe(zero + t1, final_state, dt), sums[5])
     )
     trapezoid = sums[:5] + 0.5 * dt * (last[:5] - first[:5])
     # The last sample's jump |u_N - u_(N-1)| has no step after it; add it in full.
