@@ -18,18 +18,22 @@ METRIC_NAMES = (
     "control_effort",
     "chattering",
     "peak_control",
+    "chattering_sliding",
 )
 
 
 def test_metrics_from_saved_signals_equal_online_metrics():
     system = pj.paper_example("ptntsmc", "enn")
-    response = pj.simulate(system, pj.PAPER_INITIAL_STATE, t1=0.5, dt=1e-4, save_every=1)
+    response = pj.simulate(
+        system, pj.PAPER_INITIAL_STATE, t1=0.5, dt=1e-4, save_every=1, chattering_start=0.25
+    )
     offline = pj.metrics_from_signals(
         response.time,
         response.tracking_error,
         response.sliding_variable,
         response.inputs,
         tolerance=1e-2,
+        chattering_start=0.25,
     )
     online = response.metrics
     # The response carries every signal, and the ENN's weights over time (figures 5 and 6).
@@ -58,33 +62,46 @@ def test_metrics_from_saved_signals_equal_online_metrics():
         np.asarray(response.sliding_variable),
         np.asarray(response.inputs),
         tolerance=1e-2,
+        chattering_start=0.25,
     )
+    assert 0 < expected["chattering_sliding"] < expected["chattering"]
     assert 0 < expected["settling_time"] < 0.5 and 0 < expected["reaching_time"] < 0.5
     assert expected["chattering"] > 0
     for metrics in (online, offline):
-        for name in ("settling_time", "reaching_time"):  # sample times: exact up to rounding
+        for name in ("settling_time", "reaching_time"):  # located crossings: to rounding
             assert float(getattr(metrics, name)) == pytest.approx(expected[name], abs=1e-12), name
-        for name in ("ise", "iae", "itae", "control_effort", "chattering"):  # sums of 5001 terms
+        sums = ("ise", "iae", "itae", "control_effort", "chattering", "chattering_sliding")
+        for name in sums:  # sums of up to 5001 terms
             assert float(getattr(metrics, name)) == pytest.approx(expected[name], rel=1e-10), name
         assert float(metrics.peak_control) == expected["peak_control"]
 
 
-def _numpy_metrics(time, e, s, u, *, tolerance: float) -> dict[str, float]:
+def _numpy_metrics(
+    time, e, s, u, *, tolerance: float, chattering_start: float = -np.inf
+) -> dict[str, float]:
     """The metrics of `pj.Metrics`' definitions (docs: Theory, the metrics), from the samples
-    alone: a settling (reaching) time is the time of the sample after the last one with
-    ``|e| > tolerance`` (``|s|``), ``t0`` if there is none and ``inf`` if it is the last; the
-    integrals are the trapezoidal rule on the samples; chattering is the total variation of
-    ``u``; the peak is ``max |u|``."""
+    alone: a settling (reaching) time is where the straight line from the last sample with
+    ``|e| > tolerance`` (``|s|``) to the next sample crosses the band, ``t0`` if there is none
+    and ``inf`` if it is the last; the integrals are the trapezoidal rule on the samples;
+    chattering is the total variation of ``u`` (``chattering_sliding``: of the jumps from
+    samples at or after ``chattering_start``); the peak is ``max |u|``."""
 
     def settling(signal) -> float:
         outside = np.flatnonzero(np.abs(signal) > tolerance)
         if outside.size == 0:
             return float(time[0])
         last = int(outside[-1])
-        return np.inf if last == time.size - 1 else float(time[last + 1])
+        if last == time.size - 1:
+            return np.inf
+        before, after = signal[last], signal[last + 1]
+        # The line before + (after - before) x meets sign(before) * tolerance at x = theta.
+        theta = (before - np.sign(before) * tolerance) / (before - after)
+        return float(time[last] + theta * (time[last + 1] - time[last]))
 
     dt = float(time[1] - time[0])
+    jumps = np.abs(np.diff(u))
     return {
+        "chattering_sliding": float(np.sum(jumps[time[:-1] >= chattering_start - 0.5 * dt])),
         "settling_time": settling(e),
         "reaching_time": settling(s),
         "ise": float(np.trapezoid(e**2, dx=dt)),
@@ -110,8 +127,9 @@ def test_metrics_of_known_signals():
     )
     two_pi = 2 * np.pi
     settling = np.log(1 / tolerance)
-    assert settling <= float(metrics.settling_time) <= settling + dt
-    assert settling / 2 <= float(metrics.reaching_time) <= settling / 2 + dt
+    # The chord of a convex decay crosses the band after the curve, by O(dt^2) (1e-9 here).
+    assert settling <= float(metrics.settling_time) <= settling + 1e-8
+    assert settling / 2 <= float(metrics.reaching_time) <= settling / 2 + 1e-8
     # Trapezoidal rule: error ~ dt^2/12 * (f'(b) - f'(a)), about 1e-9 here.
     assert float(metrics.ise) == pytest.approx((1 - np.exp(-2 * two_pi)) / 2, abs=1e-8)
     assert float(metrics.iae) == pytest.approx(1 - np.exp(-two_pi), abs=1e-8)
@@ -243,7 +261,9 @@ def test_metrics_from_signals_treats_a_non_finite_sample_as_divergence():
     time = np.linspace(0.0, 1.0, 5)
     finite = np.array([1.0, 0.5, 0.0, 0.0, 0.0])
     reference = pj.metrics_from_signals(time, finite, time * 0, time * 0)
-    assert not bool(reference.diverged) and float(reference.settling_time) == 0.5
+    # |e| leaves the band 1e-2 on the line from 0.5 at t = 0.25 to 0 at t = 0.5: at 0.495.
+    assert not bool(reference.diverged)
+    assert float(reference.settling_time) == pytest.approx(0.495, abs=1e-15)
     for bad in (np.nan, np.inf):
         for which in range(3):
             signals = [finite.copy(), np.zeros(5), np.zeros(5)]

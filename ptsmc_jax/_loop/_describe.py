@@ -34,6 +34,11 @@ def describe_system(system: ClosedLoop) -> dict[str, Any]:
         "sample_period": None if system.sampling is None else float(system.sampling.period),
         "measurement_noise": None if system.sampling is None else float(system.sampling.noise),
     }
+    # Recorded only where not the default, so that older records still compare.
+    if system.discretisation != "explicit":
+        description["discretisation"] = system.discretisation
+    if system.anti_windup != "none":
+        description["anti_windup"] = system.anti_windup
     try:
         description["controller"] = controller_name(system)
         description["parameters"] = {

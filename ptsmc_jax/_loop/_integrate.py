@@ -36,13 +36,19 @@ class RolloutResult(eqx.Enumeration):
 class Metrics(eqx.Module):
     """Performance measures (docs: Theory, the metrics), computed online over the rollout.
 
-    - ``settling_time``: the time of the first sample after the last one with
-      ``|e| > tolerance`` (``t0`` if ``|e|`` never leaves the band, ``inf`` if it is outside at
-      the end or the trajectory diverged); resolution one step.
+    - ``settling_time``: the last time ``|e|`` leaves the band ``tolerance``, located within
+      its step on the step's linear interpolant (the Euler step's own path): between the last
+      sample ``t_k`` with ``|e_k| > tolerance`` and the next one,
+      ``t_k + theta dt`` with ``theta = (|e_k| - tolerance) / (|e_k| - sign(e_k) e_(k+1))``
+      (``t0`` if ``|e|`` never leaves the band, ``inf`` if it is outside at the end or the
+      trajectory diverged).
     - ``reaching_time``: the same on ``s``, with the band ``sliding_tolerance``.
     - ``ise``, ``iae``, ``itae``: integrals of ``e^2``, ``|e|``, ``t|e|``; ``control_effort``:
       integral of ``u^2`` (trapezoidal rule on the step grid).
     - ``chattering``: total variation ``sum |u_k - u_(k-1)|``; ``peak_control``: ``max |u|``.
+    - ``chattering_sliding``: the same sum over the steps that start at or after
+      ``chattering_start`` (``T1 + T2`` in a sweep of a predefined-time controller): the
+      chattering of the sliding phase alone, without the reaching transient.
     - ``divergence_time``: the first step end at which the state was non-finite or out of
       bounds (``inf`` if never); metrics stop accumulating there.
     - ``robustness``: the robustness of the predefined-time requirement "from
@@ -62,6 +68,7 @@ class Metrics(eqx.Module):
     peak_control: Array
     divergence_time: Array
     robustness: Array
+    chattering_sliding: Array
 
     @property
     def diverged(self) -> Array:
@@ -88,6 +95,9 @@ class _Accumulator(NamedTuple):
     previous_control: Array
     divergence_time: Array
     robustness: Array
+    previous_error: Array
+    previous_sliding: Array
+    chattering_sliding: Array
 
 
 def _initial_accumulator(t0: float, dtype) -> _Accumulator:
@@ -105,7 +115,24 @@ def _initial_accumulator(t0: float, dtype) -> _Accumulator:
         previous_control=zero,
         divergence_time=jnp.asarray(jnp.inf, dtype),
         robustness=jnp.asarray(jnp.inf, dtype),
+        previous_error=zero,
+        previous_sliding=zero,
+        chattering_sliding=zero,
     )
+
+
+def _exit_time(exit_time, previous, value, band, t, dt):
+    """The running last exit of ``|value|`` from ``band``: provisionally the end of a step
+    that starts outside (``t + dt``); where the sample after such a step is inside, moved back
+    to the crossing of the step's linear interpolant, ``t_(k-1) + theta dt``, which lies within
+    that step (``0 < theta <= 1``)."""
+    outside = jnp.abs(value) > band
+    entered = (jnp.abs(previous) > band) & ~outside
+    # |previous| > band >= sign(previous) value, so the denominator exceeds |previous| - band.
+    denominator = jnp.where(entered, jnp.abs(previous) - jnp.sign(previous) * value, 1.0)
+    theta = (jnp.abs(previous) - band) / denominator
+    located = exit_time - (1 - theta) * dt
+    return jnp.where(outside, t + dt, jnp.where(entered, located, exit_time))
 
 
 def _integrands(t, e, u) -> Array:
@@ -122,6 +149,7 @@ def _accumulate(
     sliding_tolerance,
     alive,
     requirement_start=-jnp.inf,
+    chattering_start=-jnp.inf,
 ) -> _Accumulator:
     """Fold the sample ``k`` at time ``t`` into the running metrics (masked by ``alive``)."""
     e, s, u = observation.tracking_error, observation.sliding, observation.control
@@ -129,19 +157,27 @@ def _accumulate(
     # Half a step of slack, so that a window starting on the grid includes that sample.
     inside = t >= requirement_start - 0.5 * dt
     margin = jnp.where(inside, tolerance - jnp.abs(e), jnp.inf)
+    jump = jnp.where(k == 0, 0.0, jnp.abs(u - acc.previous_control))
+    # The jump from the previous sample, counted if that sample lies in the window.
+    sliding_phase = t - dt >= chattering_start - 0.5 * dt
     updated = _Accumulator(
-        error_exit=jnp.where(jnp.abs(e) > tolerance, t + dt, acc.error_exit),
-        sliding_exit=jnp.where(jnp.abs(s) > sliding_tolerance, t + dt, acc.sliding_exit),
+        error_exit=_exit_time(acc.error_exit, acc.previous_error, e, tolerance, t, dt),
+        sliding_exit=_exit_time(
+            acc.sliding_exit, acc.previous_sliding, s, sliding_tolerance, t, dt
+        ),
         ise=acc.ise + dt * values[0],
         iae=acc.iae + dt * values[1],
         itae=acc.itae + dt * values[2],
         effort=acc.effort + dt * values[3],
         first=jnp.where(k == 0, values, acc.first),
-        chattering=acc.chattering + jnp.where(k == 0, 0.0, jnp.abs(u - acc.previous_control)),
+        chattering=acc.chattering + jump,
         peak=jnp.maximum(acc.peak, jnp.abs(u)),
         previous_control=u,
         divergence_time=acc.divergence_time,
         robustness=jnp.minimum(acc.robustness, margin),
+        previous_error=e,
+        previous_sliding=s,
+        chattering_sliding=acc.chattering_sliding + jnp.where(sliding_phase, jump, 0.0),
     )
     return jax.tree.map(lambda new, old: jnp.where(alive, new, old), updated, acc)
 
@@ -166,6 +202,7 @@ def _finalise(acc: _Accumulator, last_values: Array, t1: float, dt: float) -> Me
         peak_control=acc.peak,
         divergence_time=acc.divergence_time,
         robustness=jnp.where(diverged, -jnp.inf, acc.robustness),
+        chattering_sliding=acc.chattering_sliding,
     )
 
 
@@ -224,6 +261,7 @@ def integrate(
     sliding_tolerance: float | None = None,
     state_bound: float = 1e8,
     requirement_start: float | None = None,
+    chattering_start: float | None = None,
     monitor: Callable[[PyTree], PyTree] | None = None,
     update: Callable[[Array, Array, PyTree], PyTree] | None = None,
     checkpoint: bool = False,
@@ -253,6 +291,8 @@ def integrate(
         state_bound: the magnitude beyond which the rollout has diverged.
         requirement_start: where the window of [`Metrics.robustness`][ptsmc_jax.Metrics]
             begins (default ``t0``; ``T1 + T2`` for the predefined-time requirement).
+        chattering_start: where the window of ``Metrics.chattering_sliding`` begins (default
+            ``requirement_start``).
         monitor: selects the part of the state checked for divergence (default all of it);
             checking a closed loop's plant state alone is faster per step (docs/benchmarks.md)
             and still catches a diverging approximator one step later, through its control.
@@ -280,6 +320,8 @@ def integrate(
     check_integer("unroll", unroll, lower=1)
     start = t0 if requirement_start is None else requirement_start
     check_real("requirement_start", start)
+    sliding_start = start if chattering_start is None else chattering_start
+    check_real("chattering_start", sliding_start)
     if save_every is not None:
         check_integer("save_every", save_every, lower=1)
         if num_steps % save_every != 0:
@@ -300,7 +342,9 @@ def integrate(
         if update is not None:
             y = update(t, jnp.asarray(dt, dtype), y)
         observation = observe(t, y)
-        acc = _accumulate(acc, k, t, dt, observation, tolerance, sliding_tolerance, alive, start)
+        acc = _accumulate(
+            acc, k, t, dt, observation, tolerance, sliding_tolerance, alive, start, sliding_start
+        )
         y1, _, _, solver_state, solver_result = solver.step(
             terms, t, t + dt, y, args, solver_state, made_jump=False
         )
@@ -361,7 +405,16 @@ def integrate(
         y = update(t_end, jnp.asarray(dt, dtype), y)
     last_observation = observe(t_end, y)
     acc = _accumulate(
-        acc, k, t_end, dt, last_observation, tolerance, sliding_tolerance, alive, start
+        acc,
+        k,
+        t_end,
+        dt,
+        last_observation,
+        tolerance,
+        sliding_tolerance,
+        alive,
+        start,
+        sliding_start,
     )
     last_values = jnp.where(
         alive,

@@ -23,10 +23,12 @@ def metrics_from_signals(
     tolerance: float = 1e-2,
     sliding_tolerance: float | None = None,
     requirement_start: float | None = None,
+    chattering_start: float | None = None,
 ) -> Metrics:
     """Settling and reaching times, ISE/IAE/ITAE, effort, chattering, peak and the robustness
     of the predefined-time requirement (from ``requirement_start``, default the first sample)
-    of sampled signals.
+    of sampled signals; ``chattering_sliding`` counts from ``chattering_start`` (default
+    ``requirement_start``).
 
     ``time`` must be uniformly spaced and increasing, with at least two samples, and the
     signals of its shape; ``ValueError`` otherwise. This folds the samples with exactly the
@@ -79,10 +81,13 @@ def metrics_from_signals(
     alive = jnp.cumprod(finite).astype(bool)  # every sample up to this one is finite
     sliding_tolerance = tolerance if sliding_tolerance is None else sliding_tolerance
     start = float(time[0]) if requirement_start is None else float(requirement_start)
+    sliding_start = start if chattering_start is None else float(chattering_start)
 
     def fold(acc, sample):
         k, t, observation, alive = sample
-        acc = _accumulate(acc, k, t, dt, observation, tolerance, sliding_tolerance, alive, start)
+        acc = _accumulate(
+            acc, k, t, dt, observation, tolerance, sliding_tolerance, alive, start, sliding_start
+        )
         return acc, None
 
     indices = jnp.arange(time.shape[0])

@@ -40,7 +40,9 @@ class RolloutOptions(eqx.Module):
     time (default ``tolerance``), the magnitude ``state_bound`` beyond which a trajectory
     has diverged, and ``requirement_start``, where the window of the predefined-time
     requirement "from then on, ``|e|`` stays below the band" begins (docs: Theory, the
-    requirement; default ``t0``, or where a workflow says, e.g. ``T1 + T2``).
+    requirement; default ``t0``, or where a workflow says, e.g. ``T1 + T2``), and
+    ``chattering_start``, where the window of the sliding-phase chattering begins (default
+    ``requirement_start``; a sweep of a predefined-time controller uses ``T1 + T2``).
 
     `sweep`, `worst_case`, `evaluate_gains` and `tune` take one (``options=``); `simulate`
     keeps the same names as flat keywords. Every field is static: a rollout compiles once
@@ -64,6 +66,9 @@ class RolloutOptions(eqx.Module):
     state_bound: float = eqx.field(static=True, converter=_number("state_bound"), default=1e8)
     requirement_start: float | None = eqx.field(
         static=True, default=None, converter=_optional_number("requirement_start")
+    )
+    chattering_start: float | None = eqx.field(
+        static=True, default=None, converter=_optional_number("chattering_start")
     )
 
     def __check_init__(self):
@@ -96,8 +101,12 @@ class RolloutOptions(eqx.Module):
             "sliding_tolerance": self.sliding_tolerance,
             "state_bound": self.state_bound,
             "requirement_start": self.requirement_start,
+            "chattering_start": self.chattering_start,
         }
 
     def describe(self) -> dict[str, Any]:
         """The options as JSON data (the solver by its class name), for a run's record."""
-        return {**self.rollout_options(), "solver": type(self.solver).__name__}
+        described = {**self.rollout_options(), "solver": type(self.solver).__name__}
+        if self.chattering_start is None:  # (recorded only when set: older records compare)
+            del described["chattering_start"]
+        return described

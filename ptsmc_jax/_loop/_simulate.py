@@ -1,5 +1,7 @@
 """``simulate``: one closed-loop rollout from one initial state, as a response object."""
 
+import dataclasses
+
 import diffrax
 import equinox as eqx
 import jax
@@ -60,6 +62,7 @@ def _simulate(
     sliding_tolerance: float | None,
     state_bound: float,
     requirement_start: float | None,
+    chattering_start: float | None,
     checkpoint: bool,
     throw: bool,
 ) -> Response:
@@ -74,6 +77,7 @@ def _simulate(
         sliding_tolerance=sliding_tolerance,
         state_bound=state_bound,
         requirement_start=requirement_start,
+        chattering_start=chattering_start,
         checkpoint=checkpoint,
     )
     observation = rollout.observations
@@ -109,6 +113,8 @@ def simulate(
     sliding_tolerance: float | None = None,
     state_bound: float = 1e8,
     requirement_start: float | None = None,
+    chattering_start: float | None = None,
+    discretisation: str | None = None,
     checkpoint: bool = False,
     throw: bool = True,
 ) -> Response:
@@ -139,6 +145,10 @@ def simulate(
             diverged.
         requirement_start: Where the window of the robustness of the predefined-time
             requirement begins (``metrics.robustness``); ``None``: ``t0``.
+        chattering_start: Where the window of ``metrics.chattering_sliding`` begins;
+            ``None``: ``requirement_start``.
+        discretisation: ``"explicit"`` or ``"implicit"``, the treatment of the reaching law
+            on the time grid (`ClosedLoop`'s ``discretisation``); ``None``: the system's own.
         checkpoint: Rematerialise the steps in reverse mode (bounded memory for gradients
             through long horizons; see [integrate][ptsmc_jax.integrate]).
         throw: Raise if the rollout diverged. With ``False`` the response's ``result`` and
@@ -157,6 +167,8 @@ def simulate(
             width).
     """
     check_instance("system", system, ClosedLoop, hint='e.g. paper_example("ptntsmc")')
+    if discretisation is not None and discretisation != system.discretisation:
+        system = dataclasses.replace(system, discretisation=discretisation)  # (checks it)
     warn_if_implicit_float32()
     check_float_dtype("system", system)  # built before jax_enable_x64 changed?
     check_state("x0", x0, (len(system.state_names),))
@@ -184,6 +196,7 @@ def simulate(
         None if sliding_tolerance is None else float(sliding_tolerance),
         float(state_bound),
         None if requirement_start is None else float(requirement_start),
+        None if chattering_start is None else float(chattering_start),
         checkpoint,
         throw and traced,
     )

@@ -77,9 +77,18 @@ CSV_COLUMNS: tuple[str, ...] = (
     "ise",
     "peak_u",
     "chattering",
+    "chattering_sliding",
     "diverged",
 )
-_METRICS = ("settling_time", "reaching_time", "ise", "peak_u", "chattering", "divergence_time")
+_METRICS = (
+    "settling_time",
+    "reaching_time",
+    "ise",
+    "peak_u",
+    "chattering",
+    "chattering_sliding",
+    "divergence_time",
+)
 _FORMAT_VERSION = 2
 
 
@@ -112,8 +121,11 @@ class SweepResult:
     system has seeded noise (`None` otherwise). ``settling_time`` and ``reaching_time`` are
     those of the Theory page (resolution one step, ``inf`` if not settled within the horizon);
     ``ise`` is the integral of ``e^2``, ``peak_u`` is ``max |u|``, ``chattering`` the total
-    variation of ``u``. A diverged scenario has settling and reaching times ``inf`` and
-    ``ise``, ``peak_u``, ``chattering`` NaN (its ``divergence_time`` says when). ``result``
+    variation of ``u``, ``chattering_sliding`` that of the sliding phase alone (from
+    ``T1 + T2`` for a predefined-time controller, else from the requirement's start; NaN in a
+    result saved before it existed). A diverged scenario has settling and reaching times
+    ``inf`` and ``ise``, ``peak_u``, ``chattering``, ``chattering_sliding`` NaN (its
+    ``divergence_time`` says when). ``result``
     holds `RolloutResult` codes (``result_names`` maps them to names, ``diverged`` is
     ``result != successful``). ``meta`` is the content of meta.json.
     """
@@ -125,6 +137,7 @@ class SweepResult:
     ise: np.ndarray
     peak_u: np.ndarray
     chattering: np.ndarray
+    chattering_sliding: np.ndarray
     divergence_time: np.ndarray
     result: np.ndarray
     meta: dict[str, Any]
@@ -169,6 +182,7 @@ class SweepResult:
             "ise": self.ise,
             "peak_u": self.peak_u,
             "chattering": self.chattering,
+            "chattering_sliding": self.chattering_sliding,
             "diverged": self.diverged,
         }
 
@@ -211,6 +225,7 @@ class SweepEvaluation(AbstractEvaluation):
                 "ise": metrics.ise,
                 "peak_u": metrics.peak_control,
                 "chattering": metrics.chattering,
+                "chattering_sliding": metrics.chattering_sliding,
                 "divergence_time": metrics.divergence_time,
                 "robustness": metrics.robustness,
                 "result": rollout.result._value.astype(jnp.int8),
@@ -322,6 +337,11 @@ def sweep(
     check_integer("seed", seed, lower=0)
     options = RolloutOptions() if options is None else options
     check_instance("options", options, RolloutOptions, hint="e.g. RolloutOptions(dt=1e-3)")
+    if options.chattering_start is None and options.requirement_start is None:
+        # The sliding phase of a predefined-time controller begins at its bound T1 + T2.
+        bound = system.controller.predefined_bound
+        if bound is not None:
+            options = dataclasses.replace(options, chattering_start=bound)
     num_steps = options.num_steps
     system.check_rollout(options.dt)
     try:
@@ -454,6 +474,7 @@ def sweep(
         ise=nan_if_diverged(gathered["ise"]),
         peak_u=nan_if_diverged(gathered["peak_u"]),
         chattering=nan_if_diverged(gathered["chattering"]),
+        chattering_sliding=nan_if_diverged(gathered["chattering_sliding"]),
         divergence_time=gathered["divergence_time"],
         result=gathered["result"],
         meta=meta,
@@ -526,6 +547,7 @@ def load_sweep(out: str | Path) -> SweepResult:
         with np.load(out / "results.npz") as data:
             arrays = {name: data[name] for name in data.files}
         parameters = {name: arrays.pop(f"parameter:{name}") for name in varied}
+        arrays.setdefault("chattering_sliding", np.full(arrays["chattering"].shape, np.nan))
         return SweepResult(**arrays, meta=meta, parameters=parameters, state_names=state_names)
     column = read_csv(out / "results.csv")
     diverged = column["diverged"].astype(bool)
@@ -539,6 +561,9 @@ def load_sweep(out: str | Path) -> SweepResult:
         ise=column["ise"],
         peak_u=column["peak_u"],
         chattering=column["chattering"],
+        chattering_sliding=column.get(
+            "chattering_sliding", np.full(column["chattering"].shape, np.nan)
+        ),
         divergence_time=np.full(diverged.shape, np.nan),
         # The CSV keeps only the flag: a diverged state is given the generic code.
         result=np.where(
