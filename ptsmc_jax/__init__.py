@@ -112,12 +112,14 @@ if TYPE_CHECKING:
         signed_power as signed_power,
     )
     from ._physics._implementation import Actuator as Actuator, SampledData as SampledData
+    from ._physics._implicit import implicit_reaching_term as implicit_reaching_term
     from ._physics._plant import (
         AbstractPlant as AbstractPlant,
         FunctionPlant as FunctionPlant,
         SingleJointArm as SingleJointArm,
     )
     from ._physics._predefined_time import (
+        predefined_time_flow as predefined_time_flow,
         predefined_time_gain as predefined_time_gain,
         predefined_time_law as predefined_time_law,
         predefined_time_law_slope as predefined_time_law_slope,

@@ -87,3 +87,32 @@ def predefined_time_settling_time(
     w0 = 2.0 ** (-jnp.asarray(eta) / 2) * abs_power(z0, eta)
     ratio = jnp.sqrt(jnp.asarray(beta) / jnp.asarray(alpha))
     return jnp.asarray(2 * T / jnp.pi) * jnp.arctan(ratio * w0)
+
+
+def predefined_time_flow(
+    z: ArrayLike,
+    step: ArrayLike,
+    *,
+    T: ArrayLike,
+    eta: ArrayLike,
+    alpha: ArrayLike,
+    beta: ArrayLike,
+) -> Array:
+    """The exact map of ``z' = -phi(z)`` (Lemma 1) over a time ``step``: the law's own
+    discretisation, equal to the continuous solution at every sample.
+
+        w = 2^(-eta/2) |z|^eta,    theta = arctan( sqrt(beta/alpha) w )
+        w_next = sqrt(alpha/beta) tan( max(theta - pi step / (2T), 0) )
+        z_next = sign(z) (2^(eta/2) w_next)^(1/eta)
+
+    The derivation of `predefined_time_settling_time` gives ``theta' = -pi / (2T)``: the
+    angle falls linearly and the map is exact, whatever the step; ``z_next`` is exactly 0 from
+    ``t*(z)`` on. Composing it ``n`` times gives the map over ``n step`` (to rounding).
+    """
+    _check(T, eta, alpha, beta)
+    z, eta = jnp.asarray(z), jnp.asarray(eta)
+    ratio = jnp.sqrt(jnp.asarray(beta) / jnp.asarray(alpha))
+    angle = jnp.arctan(ratio * 2.0 ** (-eta / 2) * abs_power(z, eta))
+    remaining = jnp.maximum(angle - jnp.pi * jnp.asarray(step) / (2 * jnp.asarray(T)), 0.0)
+    w_next = jnp.tan(remaining) / ratio
+    return jnp.sign(z) * abs_power(2.0 ** (eta / 2) * w_next, 1 / eta)
