@@ -103,7 +103,7 @@ def test_implicit_term_gradients_match_finite_differences(name):
             up[argnum], down[argnum] = value + delta, value - delta
             numeric = (term(*up) - term(*down)) / (2 * delta)
             assert float(gradients[argnum]) == pytest.approx(float(numeric), rel=1e-5)
-        _, forward = jax.jvp(lambda s_: term(params, s_, step), (s,), (jnp.ones_like(s),))
+        _, forward = jax.jvp(lambda s_, h=step: term(params, s_, h), (s,), (jnp.ones_like(s),))
         assert float(forward) == pytest.approx(float(gradients[1]), rel=1e-12)
 
 
@@ -125,7 +125,7 @@ def test_reaching_law_is_continuous_part_plus_switching():
         assert np.array_equal(np.asarray(law(s)), np.asarray(combined))
         # odd and nondecreasing: what the root needs
         assert np.array_equal(np.asarray(law.continuous(-s)), -np.asarray(law.continuous(s)))
-        assert np.all(np.diff(np.asarray(law.continuous(s))) >= 0)
+        assert np.all(np.diff(np.asarray(law.continuous(s), dtype=float)) >= 0)
 
 
 def test_exact_map_of_lemma_1_follows_the_ode_at_every_sample():
@@ -284,13 +284,21 @@ def test_explicit_is_the_default_and_implicit_is_checked():
 
 
 def test_anti_windup_freezes_the_adaptation_while_saturated():
+    """At a 20 N m limit the ENN's estimate winds up while u sits at the limit; frozen
+    while saturated it stays within the range the unsaturated loop needs."""
     system = dataclasses.replace(pj.paper_example("ptntsmc", "enn"), actuator=pj.Actuator(20.0))
-    kwargs = dict(t1=1.0, dt=1e-3, save_every=10, throw=False)
-    wound = pj.simulate(system, pj.PAPER_INITIAL_STATE, **kwargs)
-    frozen = pj.simulate(
-        dataclasses.replace(system, anti_windup="freeze"), pj.PAPER_INITIAL_STATE, **kwargs
-    )
-    assert float(jnp.max(jnp.abs(frozen.estimate))) < float(jnp.max(jnp.abs(wound.estimate)))
-    # While u sits at the limit, the frozen estimate does not move.
+
+    def run(loop):
+        return pj.simulate(loop, pj.PAPER_INITIAL_STATE, t1=1.0, dt=1e-3, save_every=1)
+
+    wound = run(system)
+    frozen = run(dataclasses.replace(system, anti_windup="freeze"))
+    assert float(jnp.max(jnp.abs(frozen.estimate))) * 5 < float(jnp.max(jnp.abs(wound.estimate)))
+    assert np.isfinite(float(frozen.metrics.settling_time))
+    # While the commanded input is saturated the network's weights do not move.
     saturated = np.abs(np.asarray(frozen.inputs)) >= 20.0
-    assert saturated.any()
+    network = frozen.approximator
+    assert isinstance(network, pj.EmotionalNN)
+    weights = np.asarray(network.orbitofrontal_weights)
+    moved = np.any(weights[1:] != weights[:-1], axis=1)
+    assert saturated[:-1].any() and not np.any(moved & saturated[:-1])

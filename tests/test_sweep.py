@@ -109,8 +109,15 @@ def test_sweep_equals_simulate_per_state(paper_system, paper_sweep):
         atol=1e-12,
     )
     for i in range(0, N, 4):
+        # The sweep of a predefined-time controller counts the sliding chattering from T1 + T2.
         response = pj.simulate(
-            paper_system, result.initial_states[i], t1=T1, dt=DT, save_every=None, throw=False
+            paper_system,
+            result.initial_states[i],
+            t1=T1,
+            dt=DT,
+            save_every=None,
+            throw=False,
+            chattering_start=paper_system.controller.predefined_bound,
         )
         metrics = response.metrics
         assert result.settling_time[i] == float(metrics.settling_time)
@@ -120,6 +127,9 @@ def test_sweep_equals_simulate_per_state(paper_system, paper_sweep):
         np.testing.assert_allclose(result.ise[i], float(metrics.ise), rtol=1e-10)
         np.testing.assert_allclose(result.peak_u[i], float(metrics.peak_control), rtol=1e-10)
         np.testing.assert_allclose(result.chattering[i], float(metrics.chattering), rtol=1e-10)
+        np.testing.assert_allclose(
+            result.chattering_sliding[i], float(metrics.chattering_sliding), rtol=1e-10
+        )
     assert np.any(np.isfinite(result.settling_time))
 
 
@@ -306,7 +316,7 @@ def test_unstable_configuration_is_flagged_not_nan(exact_system):
     for name, column in result.columns().items():
         assert not np.any(np.isnan(np.asarray(column, dtype=float)[~result.diverged])), name
     # one convention for a diverged scenario: not settled (inf), no integrals (NaN)
-    for name in ("ise", "peak_u", "chattering"):
+    for name in ("ise", "peak_u", "chattering", "chattering_sliding"):
         assert np.all(np.isnan(getattr(result, name)[result.diverged])), name
     assert np.all(np.isinf(result.settling_time[result.diverged]))
     assert np.all(np.isfinite(result.divergence_time[result.diverged]))
@@ -319,7 +329,10 @@ def test_csv_and_meta_round_trip(paper_sweep):
     out, result = paper_sweep
     header = (out / "results.csv").read_text().splitlines()[0]
     assert header == ",".join(CSV_COLUMNS)
-    assert header == "x1_0,x2_0,e0,edot0,settling_time,reaching_time,ise,peak_u,chattering,diverged"
+    assert header == (
+        "x1_0,x2_0,e0,edot0,settling_time,reaching_time,ise,peak_u,chattering,"
+        "chattering_sliding,diverged"
+    )
     columns = read_csv(out / "results.csv")
     for name, values in result.columns().items():
         np.testing.assert_array_equal(columns[name], values, err_msg=name)

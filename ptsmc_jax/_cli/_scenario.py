@@ -5,6 +5,7 @@ Nothing here imports JAX at parser-build time: ``--help`` answers at once.
 """
 
 import argparse
+import dataclasses
 import math
 from typing import Any
 
@@ -88,6 +89,21 @@ def add_scenario_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="SIGMA",
         help="sampled-data control on x + SIGMA n, n standard normal per state component and "
         "sample, seeded per scenario (default: none)",
+    )
+    parser.add_argument(
+        "--discretisation",
+        choices=("explicit", "implicit"),
+        default="explicit",
+        help="the reaching law on the time grid: explicit (r(s) at the sample, the default) or "
+        "implicit (backward Euler of the set-valued sign, step dt or the sample period: no "
+        "numerical chattering; docs/numerics.md)",
+    )
+    parser.add_argument(
+        "--anti-windup",
+        choices=("none", "freeze"),
+        default="none",
+        help="freeze the adaptive law while the actuator saturates (with --actuator-limit; "
+        "default none)",
     )
 
 
@@ -229,12 +245,16 @@ def build_system(args: argparse.Namespace, controller: str, approximator: str) -
         period = args.dt if args.sample_period is None else args.sample_period
         noise = 0.0 if args.measurement_noise is None else args.measurement_noise
         sampling = SampledData(period=period, noise=noise, seed=0)
-    return eqx.tree_at(
+    system = eqx.tree_at(
         lambda loop: (loop.disturbance, loop.actuator, loop.sampling),
         system,
         (disturbance, Actuator(limit=limit, rate_limit=rate), sampling),
         is_leaf=lambda node: node is None,
     )
+    numerics = {"discretisation": args.discretisation, "anti_windup": args.anti_windup}
+    if numerics == {"discretisation": "explicit", "anti_windup": "none"}:
+        return system
+    return dataclasses.replace(system, **numerics)
 
 
 def build_parameter_sampler(args: argparse.Namespace) -> Any:

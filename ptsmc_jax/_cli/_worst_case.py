@@ -164,6 +164,8 @@ def run(args: argparse.Namespace) -> int:
         "command": "ptsmc worst-case",
         "argv": sys.argv[1:],
         **{key: getattr(args, key) for key in _REPLAYED},
+        # Recorded only where not the default, so that older records still compare.
+        **{key: getattr(args, key) for key, default in _NUMERICS if getattr(args, key) != default},
     }
     out = Path(args.out)
     results = {}
@@ -252,6 +254,8 @@ _REPLAYED = (
     "requirement_start",
     "float32",
 )
+#: The numerical options of the loop, replayed with these defaults where not recorded.
+_NUMERICS = (("discretisation", "explicit"), ("anti_windup", "none"))
 
 
 def _figures(out: Path, results: dict, best, args: argparse.Namespace) -> None:
@@ -292,7 +296,10 @@ def replay(path: str | Path):
             f"--scenario {str(path)!r} was not written by ptsmc worst-case (no command line to "
             "rebuild the loop from)"
         )
-    args = argparse.Namespace(**{key: command.get(key) for key in _REPLAYED})
+    args = argparse.Namespace(
+        **{key: command.get(key) for key in _REPLAYED},
+        **{key: command.get(key, default) for key, default in _NUMERICS},
+    )
     system = build_system(args, args.controller, args.approximator)
     if args.params:
         _, values = load_parameters(args.params)

@@ -137,13 +137,18 @@ class SweepResult:
     ise: np.ndarray
     peak_u: np.ndarray
     chattering: np.ndarray
-    chattering_sliding: np.ndarray
     divergence_time: np.ndarray
     result: np.ndarray
     meta: dict[str, Any]
     parameters: dict[str, np.ndarray] = dataclasses.field(default_factory=dict)
     scenario_seed: np.ndarray | None = None
     state_names: tuple[str, ...] = SINGLE_JOINT_STATE
+    chattering_sliding: np.ndarray | None = None
+
+    def __post_init__(self):
+        if self.chattering_sliding is None:  # (a result from before the column: unknown)
+            unknown = np.full(np.shape(self.chattering), np.nan)
+            object.__setattr__(self, "chattering_sliding", unknown)
 
     @property
     def diverged(self) -> np.ndarray:
@@ -182,7 +187,7 @@ class SweepResult:
             "ise": self.ise,
             "peak_u": self.peak_u,
             "chattering": self.chattering,
-            "chattering_sliding": self.chattering_sliding,
+            "chattering_sliding": np.asarray(self.chattering_sliding, dtype=float),
             "diverged": self.diverged,
         }
 
@@ -547,7 +552,6 @@ def load_sweep(out: str | Path) -> SweepResult:
         with np.load(out / "results.npz") as data:
             arrays = {name: data[name] for name in data.files}
         parameters = {name: arrays.pop(f"parameter:{name}") for name in varied}
-        arrays.setdefault("chattering_sliding", np.full(arrays["chattering"].shape, np.nan))
         return SweepResult(**arrays, meta=meta, parameters=parameters, state_names=state_names)
     column = read_csv(out / "results.csv")
     diverged = column["diverged"].astype(bool)
@@ -561,9 +565,7 @@ def load_sweep(out: str | Path) -> SweepResult:
         ise=column["ise"],
         peak_u=column["peak_u"],
         chattering=column["chattering"],
-        chattering_sliding=column.get(
-            "chattering_sliding", np.full(column["chattering"].shape, np.nan)
-        ),
+        chattering_sliding=column.get("chattering_sliding"),
         divergence_time=np.full(diverged.shape, np.nan),
         # The CSV keeps only the flag: a diverged state is given the generic code.
         result=np.where(
