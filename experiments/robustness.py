@@ -133,6 +133,9 @@ class RobustnessConfig:
     workers_min_states: int = 2000
     figures: str = "docs/figures"
     docs_page: str = "docs/robustness.md"
+    #: The reaching law on the time grid (`ClosedLoop.discretisation`); experiments/numerics.py
+    #: reruns parts 1 and 4 with "implicit".
+    discretisation: str = "explicit"
 
 
 #: What ``--quick`` changes: tiny sizes for a smoke run (the numbers mean nothing).
@@ -248,6 +251,8 @@ def run_sweep(
     use_workers = config.workers is not None and n >= config.workers_min_states
     workers = config.workers if use_workers else None
     chunk = math.ceil(n / workers) if workers else n
+    if config.discretisation != system.discretisation:
+        system = dataclasses.replace(system, discretisation=config.discretisation)
     return pt.sweep(
         system,
         sampler,
@@ -1038,7 +1043,15 @@ def residuals(config: RobustnessConfig, system: pt.ClosedLoop, periods: np.ndarr
         loop = eqx.tree_at(lambda loop: loop.sampling, system, pt.SampledData(period=float(period)))
         errors, rates = [], []
         for x0 in config.residual_states:
-            response = pt.simulate(loop, x0, t1=t1, dt=dt, save_every=1, throw=False)
+            response = pt.simulate(
+                loop,
+                x0,
+                t1=t1,
+                dt=dt,
+                save_every=1,
+                throw=False,
+                discretisation=config.discretisation,
+            )
             time_ = np.asarray(response.time)
             tail = time_ >= t1 - window - 1e-12
             e = np.asarray(response.tracking_error)[tail]

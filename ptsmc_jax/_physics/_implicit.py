@@ -18,10 +18,10 @@ from jaxtyping import Array, ArrayLike
 
 from ._reaching import AbstractReachingLaw
 
-#: Newton steps of the root (each safeguarded by bisection on the bracket ``[0, |s| - hk]``):
-#: the convergence is quadratic from the secant start; the tests check the residual to
-#: rounding over fifteen decades of ``s`` and ``h``.
-NEWTON_STEPS = 24
+#: The most Newton steps of the root (each safeguarded by bisection on the bracket
+#: ``[0, |s| - hk]``); it stops earlier where every step has converged to rounding, from the
+#: secant start in about five. The tests check the residual over sixteen decades of ``s``.
+NEWTON_STEPS = 40
 
 
 def _stop_gradient(tree):
@@ -43,19 +43,26 @@ def _root(law: AbstractReachingLaw, target: Array, step: Array) -> Array:
     # The secant between F(0) = -target and F(target) = step c(target) starts Newton inside.
     start = target * target / (target + upper_value)
 
-    def body(_, carry):
-        rho, lower, upper = carry
+    def body(carry):
+        count, rho, lower, upper, _ = carry
         value, derivative = slope(rho)
         lower = jnp.where(value < 0, rho, lower)
         upper = jnp.where(value > 0, rho, upper)
         safe = jnp.where(derivative > 0, derivative, 1.0)
         newton = rho - value / safe
         inside = (derivative > 0) & (newton > lower) & (newton < upper)
-        rho = jnp.where(value == 0, rho, jnp.where(inside, newton, 0.5 * (lower + upper)))
-        return rho, lower, upper
+        new = jnp.where(value == 0, rho, jnp.where(inside, newton, 0.5 * (lower + upper)))
+        tiny = 4 * jnp.finfo(new.dtype).eps * jnp.maximum(jnp.abs(new), jnp.finfo(new.dtype).tiny)
+        converged = jnp.all((jnp.abs(new - rho) <= tiny) | (upper - lower <= tiny))
+        return count + 1, new, lower, upper, converged
+
+    def running(carry):
+        count, _, _, _, converged = carry
+        return (count < NEWTON_STEPS) & ~converged
 
     zero = jnp.zeros_like(target)
-    rho, _, _ = jax.lax.fori_loop(0, NEWTON_STEPS, body, (start, zero, target))
+    start_carry = (jnp.asarray(0), start, zero, target, jnp.asarray(False))
+    _, rho, _, _, _ = jax.lax.while_loop(running, body, start_carry)
     return rho
 
 
