@@ -50,6 +50,7 @@ nav:
   - Defaults and their reasons: defaults.md
   - Settling-time sweeps: sweeps.md
   - Robustness: robustness.md
+  - Numerics of a discontinuous controller: numerics.md
   - Worst-case search: worst_case.md
   - Gain tuning: tuning.md
   - Benchmarks: benchmarks.md
