@@ -14,6 +14,7 @@ each with the exact model and with the ENN, and for each step ``dt`` of ``steps`
 2. ``mismatch``: the model-mismatch map of docs/robustness.md (experiments/robustness.py,
    part 1) at ``mismatch_dt`` with the implicit law, against the page's explicit map at its
    ``2.5e-4``, both run here, same cells and wall times;
+   ``speed``: the same sweeps again for their compile and run times apart;
 3. ``sampling``: the sampled-data part of docs/robustness.md (part 4) with the implicit law,
    whose step is then the sample period;
 4. ``windup``: the ENN at an actuator limit of ``windup_limit`` N m, without and with
@@ -24,8 +25,8 @@ and the page ``docs/numerics.md``. Finished parts are kept in ``OUT/numerics.jso
 finish; a rerun with the same configuration reuses them (``--fresh`` recomputes).
 
 Usage: ``python experiments/numerics.py [--out docs/figures] [--docs docs/numerics.md]
-[--parts steps,mismatch,sampling,windup] [--fresh]``. Sized to about 15 minutes on two
-shared CPU cores.
+[--parts steps,frictionless,windup,mismatch,speed,sampling] [--fresh]``. Sized to about 15
+minutes on two shared CPU cores.
 """
 
 import argparse
@@ -303,6 +304,43 @@ def run_mismatch(config: NumericsConfig) -> dict[str, Any]:
     return out
 
 
+def run_speed(config: NumericsConfig) -> dict[str, Any]:
+    """The mismatch map's sweeps again, for their compile and run times apart (the sweep's
+    own ``meta``): what the coarser implicit step saves once compiled."""
+    nominal = pt.paper_example("ptntsmc", "exact").plant
+    assert isinstance(nominal, pt.SingleJointArm)
+    m0, l0 = float(nominal.mass), float(nominal.length)
+    out: dict[str, Any] = {}
+    base = robustness.RobustnessConfig(controllers=config.controllers)
+    for disc, dt in (("explicit", base.dt), ("implicit", config.mismatch_dt)):
+        robustness_config = dataclasses.replace(base, dt=dt, discretisation=disc)
+        factor, points, repeats = base.mismatch_factor, base.mismatch_points, base.mismatch_states
+        ranges = (
+            pt.ParameterRange("plant.mass", m0 / factor, m0 * factor, log=True),
+            pt.ParameterRange("plant.length", l0 / factor, l0 * factor, log=True),
+        )
+        sampler = pt.ScenarioSampler(
+            robustness.box_sampler(robustness_config),
+            pt.ParameterSampler(ranges, design="grid", points=points, repeats=repeats),
+        )
+        for pair in robustness.pairs(robustness_config):
+            result = robustness.run_sweep(
+                robustness_config,
+                pt.paper_example(*pair),
+                sampler,
+                repeats * points**2,
+                t1=base.t1,
+                dt=dt,
+            )
+            out[f"{disc}/{pair[0]}/{pair[1]}"] = {
+                "dt": dt,
+                "compile_time_s": result.meta.get("compile_time_s"),
+                "run_time_s": result.meta.get("run_time_s"),
+            }
+            print(f"  speed {disc} {pair}: {out[f'{disc}/{pair[0]}/{pair[1]}']}", flush=True)
+    return out
+
+
 def run_sampling(config: NumericsConfig) -> dict[str, Any]:
     """Part 3: the sampled-data part of the robustness page with the implicit law."""
     robustness_config = robustness.RobustnessConfig(
@@ -462,7 +500,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", default=defaults.figures)
     parser.add_argument("--docs", default=defaults.docs_page)
-    parser.add_argument("--parts", default="steps,mismatch,sampling,windup")
+    parser.add_argument("--parts", default="steps,frictionless,windup,mismatch,speed,sampling")
     parser.add_argument("--fresh", action="store_true", help="ignore finished parts")
     args = parser.parse_args()
     config = dataclasses.replace(defaults, figures=args.out, docs_page=args.docs)
@@ -492,6 +530,8 @@ def main() -> None:
             results["frictionless"] = run_frictionless(config)
         elif part == "mismatch":
             results["mismatch"] = run_mismatch(config)
+        elif part == "speed":
+            results["speed"] = run_speed(config)
         elif part == "sampling":
             results["sampling"] = run_sampling(config)
         elif part == "windup":
