@@ -6,9 +6,12 @@ An adaptive step-size controller then rejects step after step at each sign chang
 grinds to its minimum step; error estimates of higher-order pairs are meaningless across the
 discontinuity. A fixed step is what sliding-mode practice uses, and it gives a fixed number of
 steps, so the rollout is one ``lax.scan``: memory is independent of the horizon unless states
-are saved, every metric (docs: Theory, the metrics) is accumulated online at a resolution of
-one step, and reverse-mode differentiation needs no ``diffeqsolve`` adjoint machinery. The step
-itself is any diffrax solver's ``step`` (``Euler`` by default), so the integrator stays an option.
+are saved, every metric (docs: Theory, the metrics) is accumulated online from the samples
+(the settling and reaching times located within their step on the step's linear interpolant),
+and reverse-mode differentiation needs no ``diffeqsolve`` adjoint machinery. The step itself is
+any diffrax solver's ``step`` (``Euler`` by default), so the integrator stays an option. The
+chattering of explicit Euler through ``s = 0`` is the integrator's, not the controller's; the
+implicit discretisation of the reaching law (`ClosedLoop`'s ``discretisation``) removes it.
 """
 
 import math

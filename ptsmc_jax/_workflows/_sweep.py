@@ -119,7 +119,7 @@ class SweepResult:
     ``(x1(0), x2(0))``, ``initial_errors`` ``(e(0), e'(0))`` (6); ``parameters`` maps each
     varied leaf's name to its values; ``scenario_seed`` is each scenario's own seed where the
     system has seeded noise (`None` otherwise). ``settling_time`` and ``reaching_time`` are
-    those of the Theory page (resolution one step, ``inf`` if not settled within the horizon);
+    those of the Theory page (located within the step, ``inf`` if not settled within the horizon);
     ``ise`` is the integral of ``e^2``, ``peak_u`` is ``max |u|``, ``chattering`` the total
     variation of ``u``, ``chattering_sliding`` that of the sliding phase alone (from
     ``T1 + T2`` for a predefined-time controller, else from the requirement's start; NaN in a
