@@ -302,3 +302,30 @@ def test_anti_windup_freezes_the_adaptation_while_saturated():
     weights = np.asarray(network.orbitofrontal_weights)
     moved = np.any(weights[1:] != weights[:-1], axis=1)
     assert saturated[:-1].any() and not np.any(moved & saturated[:-1])
+
+
+def test_gradient_through_an_implicit_rollout_matches_finite_differences():
+    """d ISE / d(K, T2) of the implicit closed loop (reverse mode through the scan and the
+    roots) against central differences."""
+    system = dataclasses.replace(pj.paper_example("ptntsmc", "exact"), discretisation="implicit")
+    x0 = jnp.asarray(pj.PAPER_INITIAL_STATE)
+
+    def ise(K, T2):
+        loop = eqx.tree_at(
+            lambda loop: (loop.controller.reaching_law.K, loop.controller.reaching_law.T2),
+            system,
+            (K, T2),
+        )
+        return loop.rollout(x0, t0=0.0, t1=0.3, dt=1e-3, save_every=None).metrics.ise
+
+    K, T2 = jnp.asarray(30.0), jnp.asarray(0.5)
+    gradient = jax.jit(jax.grad(ise, argnums=(0, 1)))(K, T2)
+    value = jax.jit(ise)
+    delta = 1e-5
+    numeric = (
+        (value(K + delta, T2) - value(K - delta, T2)) / (2 * delta),
+        (value(K, T2 + delta) - value(K, T2 - delta)) / (2 * delta),
+    )
+    assert float(gradient[1]) != 0.0
+    for analytic, difference in zip(gradient, numeric, strict=True):
+        assert float(analytic) == pytest.approx(float(difference), rel=1e-6)

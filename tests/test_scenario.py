@@ -177,8 +177,11 @@ def test_each_varied_row_equals_simulate_with_its_leaves_set(system, varied):
         response = pj.simulate(
             scenario, result.initial_states[i], t1=T1, dt=DT, save_every=None, throw=False
         )
-        assert result.settling_time[i] == float(response.metrics.settling_time)
-        assert result.reaching_time[i] == float(response.metrics.reaching_time)
+        # The located times are arithmetic on the samples: a few ulp apart under vmap.
+        for name in ("settling_time", "reaching_time"):
+            column, single = getattr(result, name)[i], float(getattr(response.metrics, name))
+            assert np.isfinite(column) == np.isfinite(single), name
+            np.testing.assert_allclose(column, single, rtol=1e-14, err_msg=name)
         np.testing.assert_allclose(result.ise[i], float(response.metrics.ise), rtol=1e-10)
     masses = result.parameters["plant.mass"]
     assert np.all((masses >= 1.0) & (masses <= 2.5)) and np.ptp(masses) > 0.5

@@ -125,7 +125,8 @@ def test_sweep_and_worst_case_use_the_plants_names(renamed):
     assert set(found.scenario) == {"q_0", "dq_0"}
     x0, _ = pj.scenario_from_record(found.scenario, renamed.state_names)
     replayed = pj.simulate(renamed, x0, t1=OPTIONS.t1, dt=OPTIONS.dt, save_every=None)
-    assert float(replayed.metrics.settling_time) == found.value
+    # The located settling time is arithmetic on the samples: a few ulp apart under vmap.
+    assert float(replayed.metrics.settling_time) == pytest.approx(found.value, rel=1e-14)
 
 
 def test_x0_range_is_the_single_joint_box(tmp_path, capsys):

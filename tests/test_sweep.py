@@ -120,8 +120,12 @@ def test_sweep_equals_simulate_per_state(paper_system, paper_sweep):
             chattering_start=paper_system.controller.predefined_bound,
         )
         metrics = response.metrics
-        assert result.settling_time[i] == float(metrics.settling_time)
-        assert result.reaching_time[i] == float(metrics.reaching_time)
+        # The located times are arithmetic on the samples (a few ulp apart under vmap, like
+        # the sums); the samples themselves are the same.
+        for name in ("settling_time", "reaching_time"):
+            column, single = getattr(result, name)[i], float(getattr(metrics, name))
+            assert np.isfinite(column) == np.isfinite(single), name
+            np.testing.assert_allclose(column, single, rtol=1e-14, err_msg=name)
         assert result.result[i] == int(response.result._value)
         # vmap may round a few operations differently from the single-state program
         np.testing.assert_allclose(result.ise[i], float(metrics.ise), rtol=1e-10)
