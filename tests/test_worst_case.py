@@ -81,7 +81,9 @@ def test_linear_smc_worst_is_at_the_largest_radius(linear):
     kwargs: dict[str, Any] = dict(
         options=pj.RolloutOptions(t1=1.2, dt=DT), objective="settling_time", batch_size=16
     )
-    found = pj.worst_case(linear, box, method="cmaes", budget=96, **kwargs)
+    # 128 evaluations (8 generations): with settling times located within the step the
+    # objective is no longer a staircase, and 96 stopped 2.8 ms short of the corner.
+    found = pj.worst_case(linear, box, method="cmaes", budget=128, **kwargs)
     grid = pj.sweep(
         linear,
         pj.GridSampler(x1_range=(-2.0, 2.0), x2_range=(-2.0, 2.0)),
