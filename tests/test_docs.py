@@ -77,7 +77,7 @@ def _pages(site: Path) -> list[Path]:
 
 
 @pytest.mark.slow  # builds the site (mkdocs)
-@pytest.mark.parametrize("name", ["theory.html", "equations.html"])
+@pytest.mark.parametrize("name", ["theory.html", "equations.html", "numerics.html"])
 def test_math_pages_have_rendered_math(site, name):
     text = (site / name).read_text(encoding="utf-8")
     spans = re.findall(r'<(span|div) class="arithmatex">', text)
