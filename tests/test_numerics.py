@@ -155,6 +155,10 @@ def test_exact_map_of_lemma_1_follows_the_ode_at_every_sample():
     # The direct map over k steps equals k compositions (the angle falls linearly).
     direct = pj.predefined_time_flow(jnp.asarray(z0), jnp.asarray(times), **law)
     assert np.allclose(np.asarray(direct), np.asarray(trajectory), rtol=1e-12, atol=1e-15)
+    # The reaching law's own discretisation is the same map.
+    own = pj.PredefinedTimeReachingLaw(T2=T, eta2=eta, alpha=alpha, beta=beta)
+    flowed = own.flow(jnp.asarray(z0), jnp.asarray(times))
+    assert np.array_equal(np.asarray(flowed), np.asarray(direct))
     after = times >= settle
     assert np.all(np.asarray(trajectory)[after] == 0.0)
     assert np.all(np.asarray(trajectory)[~after] != 0.0)
@@ -329,3 +333,24 @@ def test_gradient_through_an_implicit_rollout_matches_finite_differences():
     assert float(gradient[1]) != 0.0
     for analytic, difference in zip(gradient, numeric, strict=True):
         assert float(analytic) == pytest.approx(float(difference), rel=1e-6)
+
+
+@pytest.mark.parametrize("controller", ["finite_time", "linear"])
+def test_implicit_removes_the_chattering_of_the_other_controllers(controller):
+    """The terminal SMC (its step mu h) and the linear SMC, on the arm without friction."""
+    loop = pj.paper_example(controller, "exact", friction=False)
+    metrics = {
+        discretisation: pj.simulate(
+            loop,
+            pj.PAPER_INITIAL_STATE,
+            t1=2.0,
+            dt=1e-3,
+            save_every=None,
+            chattering_start=1.5,
+            discretisation=discretisation,
+        ).metrics
+        for discretisation in ("explicit", "implicit")
+    }
+    explicit, implicit = metrics["explicit"], metrics["implicit"]
+    assert np.isfinite(float(implicit.settling_time))
+    assert float(implicit.chattering_sliding) * 100 <= float(explicit.chattering_sliding)

@@ -16,7 +16,7 @@ from .._core._validation import (
 )
 from ._constraints import ABOVE_ONE, PREDEFINED_TIMES, UNIT_INTERVAL, parameter
 from ._functions import AbstractSwitching, HardSign, signed_power, switching_exponent
-from ._predefined_time import predefined_time_law
+from ._predefined_time import predefined_time_flow, predefined_time_law
 
 SWITCHING_HINT = "e.g. HardSign() or SmoothSign(epsilon=0.01)"
 
@@ -80,6 +80,14 @@ class PredefinedTimeReachingLaw(AbstractReachingLaw):
     def continuous(self, s: ArrayLike) -> Array:
         """``phi(s; T2, eta2)`` of (25)."""
         return predefined_time_law(s, T=self.T2, eta=self.eta2, alpha=self.alpha, beta=self.beta)
+
+    def flow(self, s: ArrayLike, step: ArrayLike) -> Array:
+        """The exact map of ``s' = -phi(s; T2, eta2)`` over ``step`` (`predefined_time_flow`):
+        the law's own discretisation without its switching term, equal to the continuous
+        solution at every sample and exactly 0 from the closed-form time of Lemma 1 on."""
+        return predefined_time_flow(
+            s, step, T=self.T2, eta=self.eta2, alpha=self.alpha, beta=self.beta
+        )
 
     @property
     def switching_gain(self) -> Array:
