@@ -371,6 +371,16 @@ def run_windup(config: NumericsConfig) -> dict[str, Any]:
                     save_every=10,
                     throw=False,
                 )
+                # The same state with x1 one ulp larger: how far rounding is amplified.
+                nudged = (float(np.nextafter(x0[0], np.inf)), x0[1])
+                perturbed = pt.simulate(
+                    dataclasses.replace(base, anti_windup=anti_windup),
+                    nudged,
+                    t1=config.windup_t1,
+                    dt=config.windup_dt,
+                    save_every=None,
+                    throw=False,
+                )
                 estimate = np.asarray(response.estimate)
                 inputs = np.asarray(response.inputs)
                 rows.append(
@@ -378,6 +388,7 @@ def run_windup(config: NumericsConfig) -> dict[str, Any]:
                         "x0": list(x0),
                         "successful": bool(response.successful),
                         "settling_time": float(response.metrics.settling_time),
+                        "settling_time_one_ulp_away": float(perturbed.metrics.settling_time),
                         "estimate_min": float(np.min(estimate)),
                         "estimate_max": float(np.max(estimate)),
                         "saturated_fraction": float(
@@ -502,6 +513,7 @@ def main() -> None:
     parser.add_argument("--docs", default=defaults.docs_page)
     parser.add_argument("--parts", default="steps,frictionless,windup,mismatch,speed,sampling")
     parser.add_argument("--fresh", action="store_true", help="ignore finished parts")
+    parser.add_argument("--redo", default="", help="parts to recompute, comma-separated")
     args = parser.parse_args()
     config = dataclasses.replace(defaults, figures=args.out, docs_page=args.docs)
     figures = ROOT / config.figures
@@ -519,6 +531,8 @@ def main() -> None:
     for part in args.parts.split(","):
         if part == "steps" and "series" in results.get("steps", {}):
             del results["steps"]["series"]  # recomputed from the runs
+        if part in args.redo.split(","):
+            results.pop(part, None)
         if part in results and part != "steps":
             print(f"{part}: done earlier, kept", flush=True)
             continue
