@@ -558,6 +558,19 @@ def main() -> None:
     if "steps" in results:
         steps_figure(config, results["steps"], figures / "numerics" / "steps.png")
         settling_figure(config, results["steps"], figures / "numerics" / "settling.png")
+    if "mismatch" in results:
+        implicit = dataclasses.replace(
+            robustness.RobustnessConfig(controllers=config.controllers),
+            dt=config.mismatch_dt,
+            coarse_dt=config.mismatch_dt,
+            discretisation="implicit",
+        )
+        robustness.mismatch_figure(
+            implicit,
+            results["mismatch"]["implicit"]["data"],
+            robustness.predefined_bound(),
+            figures / "numerics" / "mismatch.png",
+        )
     print(f"wrote {path}", flush=True)
 
 
