@@ -2,6 +2,7 @@
 does not import the sub-commands (nor JAX through them)."""
 
 import importlib
+import json
 import os
 import stat
 import subprocess
@@ -192,3 +193,20 @@ def test_adversarial_help_defaults_are_adversarial_configs():
     config = pj.AdversarialConfig()
     for field, value in ADVERSARIAL_DEFAULTS.items():
         assert getattr(config, field) == value, field
+
+
+def test_sweep_takes_the_discretisation_and_records_it(tmp_path):
+    """``--discretisation implicit`` and ``--anti-windup freeze`` reach the loop and the
+    record; the sliding chattering is a column of results.csv."""
+    out = tmp_path / "sweep"
+    argv = [*SWEEP, "--out", str(out), "--no-cache", "--discretisation", "implicit"]
+    assert cli.main([*argv, "--anti-windup", "freeze", "--actuator-limit", "50"]) == 0
+    meta = json.loads((out / "meta.json").read_text())
+    system = meta["config"]["system"]
+    assert system["discretisation"] == "implicit" and system["anti_windup"] == "freeze"
+    assert "chattering_sliding" in (out / "results.csv").read_text().splitlines()[0].split(",")
+    # The defaults are not recorded, so that records from before the options compare.
+    default = tmp_path / "default"
+    assert cli.main([*SWEEP, "--out", str(default), "--no-cache"]) == 0
+    recorded = json.loads((default / "meta.json").read_text())["config"]["system"]
+    assert "discretisation" not in recorded and "anti_windup" not in recorded
