@@ -109,17 +109,31 @@ def test_sweep_equals_simulate_per_state(paper_system, paper_sweep):
         atol=1e-12,
     )
     for i in range(0, N, 4):
+        # The sweep of a predefined-time controller counts the sliding chattering from T1 + T2.
         response = pj.simulate(
-            paper_system, result.initial_states[i], t1=T1, dt=DT, save_every=None, throw=False
+            paper_system,
+            result.initial_states[i],
+            t1=T1,
+            dt=DT,
+            save_every=None,
+            throw=False,
+            chattering_start=paper_system.controller.predefined_bound,
         )
         metrics = response.metrics
-        assert result.settling_time[i] == float(metrics.settling_time)
-        assert result.reaching_time[i] == float(metrics.reaching_time)
+        # The located times are arithmetic on the samples (a few ulp apart under vmap, like
+        # the sums); the samples themselves are the same.
+        for name in ("settling_time", "reaching_time"):
+            column, single = getattr(result, name)[i], float(getattr(metrics, name))
+            assert np.isfinite(column) == np.isfinite(single), name
+            np.testing.assert_allclose(column, single, rtol=1e-14, err_msg=name)
         assert result.result[i] == int(response.result._value)
         # vmap may round a few operations differently from the single-state program
         np.testing.assert_allclose(result.ise[i], float(metrics.ise), rtol=1e-10)
         np.testing.assert_allclose(result.peak_u[i], float(metrics.peak_control), rtol=1e-10)
         np.testing.assert_allclose(result.chattering[i], float(metrics.chattering), rtol=1e-10)
+        np.testing.assert_allclose(
+            result.chattering_sliding[i], float(metrics.chattering_sliding), rtol=1e-10
+        )
     assert np.any(np.isfinite(result.settling_time))
 
 
@@ -306,7 +320,7 @@ def test_unstable_configuration_is_flagged_not_nan(exact_system):
     for name, column in result.columns().items():
         assert not np.any(np.isnan(np.asarray(column, dtype=float)[~result.diverged])), name
     # one convention for a diverged scenario: not settled (inf), no integrals (NaN)
-    for name in ("ise", "peak_u", "chattering"):
+    for name in ("ise", "peak_u", "chattering", "chattering_sliding"):
         assert np.all(np.isnan(getattr(result, name)[result.diverged])), name
     assert np.all(np.isinf(result.settling_time[result.diverged]))
     assert np.all(np.isfinite(result.divergence_time[result.diverged]))
@@ -319,7 +333,10 @@ def test_csv_and_meta_round_trip(paper_sweep):
     out, result = paper_sweep
     header = (out / "results.csv").read_text().splitlines()[0]
     assert header == ",".join(CSV_COLUMNS)
-    assert header == "x1_0,x2_0,e0,edot0,settling_time,reaching_time,ise,peak_u,chattering,diverged"
+    assert header == (
+        "x1_0,x2_0,e0,edot0,settling_time,reaching_time,ise,peak_u,chattering,"
+        "chattering_sliding,diverged"
+    )
     columns = read_csv(out / "results.csv")
     for name, values in result.columns().items():
         np.testing.assert_array_equal(columns[name], values, err_msg=name)

@@ -78,9 +78,18 @@ CSV_COLUMNS: tuple[str, ...] = (
     "ise",
     "peak_u",
     "chattering",
+    "chattering_sliding",
     "diverged",
 )
-_METRICS = ("settling_time", "reaching_time", "ise", "peak_u", "chattering", "divergence_time")
+_METRICS = (
+    "settling_time",
+    "reaching_time",
+    "ise",
+    "peak_u",
+    "chattering",
+    "chattering_sliding",
+    "divergence_time",
+)
 _FORMAT_VERSION = 2
 
 
@@ -111,10 +120,13 @@ class SweepResult:
     ``(x1(0), x2(0))``, ``initial_errors`` ``(e(0), e'(0))`` (6); ``parameters`` maps each
     varied leaf's name to its values; ``scenario_seed`` is each scenario's own seed where the
     system has seeded noise (`None` otherwise). ``settling_time`` and ``reaching_time`` are
-    those of the Theory page (resolution one step, ``inf`` if not settled within the horizon);
+    those of the Theory page (located within the step, ``inf`` if not settled within the horizon);
     ``ise`` is the integral of ``e^2``, ``peak_u`` is ``max |u|``, ``chattering`` the total
-    variation of ``u``. A diverged scenario has settling and reaching times ``inf`` and
-    ``ise``, ``peak_u``, ``chattering`` NaN (its ``divergence_time`` says when). ``result``
+    variation of ``u``, ``chattering_sliding`` that of the sliding phase alone (from
+    ``T1 + T2`` for a predefined-time controller, else from the requirement's start; NaN in a
+    result saved before it existed). A diverged scenario has settling and reaching times
+    ``inf`` and ``ise``, ``peak_u``, ``chattering``, ``chattering_sliding`` NaN (its
+    ``divergence_time`` says when). ``result``
     holds `RolloutResult` codes (``result_names`` maps them to names, ``diverged`` is
     ``result != successful``). ``meta`` is the content of meta.json.
     """
@@ -132,6 +144,12 @@ class SweepResult:
     parameters: dict[str, np.ndarray] = dataclasses.field(default_factory=dict)
     scenario_seed: np.ndarray | None = None
     state_names: tuple[str, ...] = SINGLE_JOINT_STATE
+    chattering_sliding: np.ndarray | None = None
+
+    def __post_init__(self):
+        if self.chattering_sliding is None:  # (a result from before the column: unknown)
+            unknown = np.full(np.shape(self.chattering), np.nan)
+            object.__setattr__(self, "chattering_sliding", unknown)
 
     @property
     def diverged(self) -> np.ndarray:
@@ -170,6 +188,7 @@ class SweepResult:
             "ise": self.ise,
             "peak_u": self.peak_u,
             "chattering": self.chattering,
+            "chattering_sliding": np.asarray(self.chattering_sliding, dtype=float),
             "diverged": self.diverged,
         }
 
@@ -212,6 +231,7 @@ class SweepEvaluation(AbstractEvaluation):
                 "ise": metrics.ise,
                 "peak_u": metrics.peak_control,
                 "chattering": metrics.chattering,
+                "chattering_sliding": metrics.chattering_sliding,
                 "divergence_time": metrics.divergence_time,
                 "robustness": metrics.robustness,
                 "result": rollout.result._value.astype(jnp.int8),
@@ -323,6 +343,11 @@ def sweep(
     check_integer("seed", seed, lower=0)
     options = RolloutOptions() if options is None else options
     check_instance("options", options, RolloutOptions, hint="e.g. RolloutOptions(dt=1e-3)")
+    if options.chattering_start is None and options.requirement_start is None:
+        # The sliding phase of a predefined-time controller begins at its bound T1 + T2.
+        bound = system.controller.predefined_bound
+        if bound is not None:
+            options = dataclasses.replace(options, chattering_start=bound)
     num_steps = options.num_steps
     system.check_rollout(options.dt)
     try:
@@ -457,6 +482,7 @@ def sweep(
         ise=nan_if_diverged(gathered["ise"]),
         peak_u=nan_if_diverged(gathered["peak_u"]),
         chattering=nan_if_diverged(gathered["chattering"]),
+        chattering_sliding=nan_if_diverged(gathered["chattering_sliding"]),
         divergence_time=gathered["divergence_time"],
         result=gathered["result"],
         meta=meta,
@@ -542,6 +568,7 @@ def load_sweep(out: str | Path) -> SweepResult:
         ise=column["ise"],
         peak_u=column["peak_u"],
         chattering=column["chattering"],
+        chattering_sliding=column.get("chattering_sliding"),
         divergence_time=np.full(diverged.shape, np.nan),
         # The CSV keeps only the flag: a diverged state is given the generic code.
         result=np.where(
