@@ -449,7 +449,7 @@ def settling_figure(config: NumericsConfig, data: dict[str, Any], path: Path) ->
     for controller in config.controllers:
         for disc in DISCRETISATIONS:
             entry = data["series"][f"{controller}/exact/{disc}"]
-            style = dict(color=COLOURS[controller], ms=4, **STYLES[disc])
+            style: dict[str, Any] = dict(color=COLOURS[controller], ms=4, **STYLES[disc])
             ax.plot(
                 steps,
                 entry["settling_error"],
