@@ -112,6 +112,16 @@ if TYPE_CHECKING:
         signed_power as signed_power,
     )
     from ._physics._implementation import Actuator as Actuator, SampledData as SampledData
+    from ._physics._laws import (
+        AbstractPredefinedTimeLaw as AbstractPredefinedTimeLaw,
+        AldanaLopezLaw as AldanaLopezLaw,
+        ArctanLaw as ArctanLaw,
+        ExponentialLaw as ExponentialLaw,
+        FixedTimeLaw as FixedTimeLaw,
+        GammaLaw as GammaLaw,
+        LawSlope as LawSlope,
+        RationalLaw as RationalLaw,
+    )
     from ._physics._plant import (
         AbstractPlant as AbstractPlant,
         FunctionPlant as FunctionPlant,
@@ -127,6 +137,7 @@ if TYPE_CHECKING:
         AbstractReachingLaw as AbstractReachingLaw,
         ConstantRateReachingLaw as ConstantRateReachingLaw,
         FixedTimeReachingLaw as FixedTimeReachingLaw,
+        LawReachingLaw as LawReachingLaw,
         PredefinedTimeReachingLaw as PredefinedTimeReachingLaw,
     )
     from ._physics._reference import (
@@ -138,6 +149,7 @@ if TYPE_CHECKING:
     from ._physics._surface import (
         AbstractSurface as AbstractSurface,
         FixedTimeSurface as FixedTimeSurface,
+        LawSurface as LawSurface,
         LinearSurface as LinearSurface,
         PredefinedTimeSurface as PredefinedTimeSurface,
         SurfaceRate as SurfaceRate,

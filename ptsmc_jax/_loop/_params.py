@@ -26,7 +26,12 @@ from .._core._validation import check_instance, check_nonnegative, real_array
 from .._execute import write_json
 from .._physics._constraints import INTERVAL_MARGIN, POSITIVE, Constraint, ParameterInfo, above
 from .._physics._controller import TerminalSlidingModeController
-from .._physics._surface import FixedTimeSurface, LinearSurface, PredefinedTimeSurface
+from .._physics._surface import (
+    FixedTimeSurface,
+    LawSurface,
+    LinearSurface,
+    PredefinedTimeSurface,
+)
 from ._closed_loop import ClosedLoop
 
 Accessor = Callable[[ClosedLoop], Any]
@@ -131,6 +136,7 @@ def declared_parameters(system: ClosedLoop) -> dict[str, Declared]:
 
 _CONTROLLER_NAMES = (
     (PredefinedTimeSurface, "ptntsmc"),
+    (LawSurface, "ptntsmc"),
     (FixedTimeSurface, "fixed_time"),
     (LinearSurface, "linear"),
 )

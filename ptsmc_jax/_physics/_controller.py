@@ -13,14 +13,22 @@ from jaxtyping import Array, ArrayLike
 from .._core._validation import check_instance, check_interval, check_positive, real_array
 from ._constraints import Declarations, ParameterInfo, parameter
 from ._functions import AbstractSwitching, HardSign, signed_power
+from ._laws import LAW_HINT, AbstractPredefinedTimeLaw
 from ._reaching import (
     SWITCHING_HINT,
     AbstractReachingLaw,
     ConstantRateReachingLaw,
     FixedTimeReachingLaw,
+    LawReachingLaw,
     PredefinedTimeReachingLaw,
 )
-from ._surface import AbstractSurface, FixedTimeSurface, LinearSurface, PredefinedTimeSurface
+from ._surface import (
+    AbstractSurface,
+    FixedTimeSurface,
+    LawSurface,
+    LinearSurface,
+    PredefinedTimeSurface,
+)
 
 
 def _switching(switching: AbstractSwitching | None) -> AbstractSwitching:
@@ -182,6 +190,8 @@ def ptntsmc(
     K: ArrayLike = 30.0,
     h: ArrayLike = 50.0,
     switching: AbstractSwitching | None = None,
+    surface_law: AbstractPredefinedTimeLaw | None = None,
+    reaching_law: AbstractPredefinedTimeLaw | None = None,
 ) -> SlidingModeController:
     """The predefined-time non-singular terminal SMC, surface (7), control (24)-(25), sat (10).
 
@@ -209,21 +219,68 @@ def ptntsmc(
         switching: The switching function in ``K sign(s)``: ``None`` gives
             [HardSign][ptsmc_jax.HardSign]; [SmoothSign][ptsmc_jax.SmoothSign] for
             gradient-based tuning.
+        surface_law: The predefined-time law of the surface (7), e.g.
+            [ExponentialLaw][ptsmc_jax.ExponentialLaw]: a
+            [LawSurface][ptsmc_jax.LawSurface] whose parameters are named ``T1``, ``q1``,
+            ... ``None`` (the default): Lemma 1's law from ``T1``, ``eta1``, ``alpha``,
+            ``beta`` (which a law replaces: they must then be left at their defaults).
+        reaching_law: The predefined-time law of the reaching law (25): a
+            [LawReachingLaw][ptsmc_jax.LawReachingLaw] with ``K``, whose parameters are named
+            ``T2``, ``q2``, ... ``None``: Lemma 1's law from ``T2``, ``eta2``, ``alpha``,
+            ``beta``. The predefined bound is the sum of the two laws' predefined times.
 
     Returns:
         A [SlidingModeController][ptsmc_jax.SlidingModeController] with a
-            [PredefinedTimeSurface][ptsmc_jax.PredefinedTimeSurface] and a
-            [PredefinedTimeReachingLaw][ptsmc_jax.PredefinedTimeReachingLaw], its gains as
-            array leaves (vmappable, differentiable).
+            [PredefinedTimeSurface][ptsmc_jax.PredefinedTimeSurface] (or a
+            [LawSurface][ptsmc_jax.LawSurface]) and a
+            [PredefinedTimeReachingLaw][ptsmc_jax.PredefinedTimeReachingLaw] (or a
+            [LawReachingLaw][ptsmc_jax.LawReachingLaw]), its gains as array leaves
+            (vmappable, differentiable).
+
+    Raises:
+        ValueError: For a law together with a value of a parameter that it replaces.
     """
     switching = _switching(switching)
-    return SlidingModeController(
-        surface=PredefinedTimeSurface(T1=T1, eta1=eta1, alpha=alpha, beta=beta),
-        reaching_law=PredefinedTimeReachingLaw(
-            T2=T2, eta2=eta2, alpha=alpha, beta=beta, K=K, switching=switching
-        ),
-        saturation_bound=h,
+    given = {"T1": T1, "eta1": eta1, "T2": T2, "eta2": eta2, "alpha": alpha, "beta": beta}
+    replaced = {
+        "surface_law": ("T1", "eta1") + (("alpha", "beta") if reaching_law is not None else ()),
+        "reaching_law": ("T2", "eta2") + (("alpha", "beta") if surface_law is not None else ()),
+    }
+    for option, law in (("surface_law", surface_law), ("reaching_law", reaching_law)):
+        if law is None:
+            continue
+        check_instance(option, law, AbstractPredefinedTimeLaw, hint=LAW_HINT)
+        for name in replaced[option]:
+            if not _is_default(given[name], _PTNTSMC_DEFAULTS[name]):
+                raise ValueError(
+                    f"{name} = {given[name]!r} is not allowed with {option}: the law replaces "
+                    f"it; give the law its parameters (e.g. {type(law).__name__}("
+                    "predefined_time=...))"
+                )
+    surface = (
+        PredefinedTimeSurface(T1=T1, eta1=eta1, alpha=alpha, beta=beta)
+        if surface_law is None
+        else LawSurface(law=surface_law)
     )
+    reaching = (
+        PredefinedTimeReachingLaw(
+            T2=T2, eta2=eta2, alpha=alpha, beta=beta, K=K, switching=switching
+        )
+        if reaching_law is None
+        else LawReachingLaw(law=reaching_law, K=K, switching=switching)
+    )
+    return SlidingModeController(surface=surface, reaching_law=reaching, saturation_bound=h)
+
+
+_PTNTSMC_DEFAULTS = {"T1": 0.5, "T2": 0.5, "eta1": 0.2, "eta2": 0.2, "alpha": 1.0, "beta": 1.0}
+
+
+def _is_default(value: ArrayLike, default: float) -> bool:
+    """Whether a factory argument is its default (a traced value counts as given)."""
+    if isinstance(value, Tracer):
+        return False
+    array = np.asarray(value)
+    return array.shape == () and float(array) == default
 
 
 def fixed_time_smc(

@@ -14,8 +14,9 @@ from .._core._validation import (
     check_positive,
     real_array,
 )
-from ._constraints import ABOVE_ONE, PREDEFINED_TIMES, UNIT_INTERVAL, parameter
+from ._constraints import ABOVE_ONE, PREDEFINED_TIMES, UNIT_INTERVAL, Declarations, parameter
 from ._functions import AbstractSwitching, HardSign, signed_power, switching_exponent
+from ._laws import LAW_HINT, AbstractPredefinedTimeLaw, ArctanLaw, law_declarations
 from ._predefined_time import predefined_time_law
 
 SWITCHING_HINT = "e.g. HardSign() or SmoothSign(epsilon=0.01)"
@@ -30,8 +31,14 @@ class AbstractReachingLaw(eqx.Module):
         check_instance("switching", self.switching, AbstractSwitching, hint=SWITCHING_HINT)
 
     @abc.abstractmethod
+    def continuous(self, s: ArrayLike) -> Array:
+        """The reaching term without its switching term: ``r(s) - k switching(s)``
+        (``phi(s; T2, eta2)`` of (25))."""
+
     def __call__(self, s: ArrayLike) -> Array:
-        """The reaching term ``r(s)``."""
+        """The reaching term ``r(s) = continuous(s) + k switching(s)``, ``k`` the
+        `switching_gain`."""
+        return self.continuous(s) + self.switching_gain * self.switching(s)
 
     @property
     @abc.abstractmethod
@@ -71,10 +78,9 @@ class PredefinedTimeReachingLaw(AbstractReachingLaw):
         check_positive("beta", self.beta)
         check_nonnegative("K", self.K)
 
-    def __call__(self, s: ArrayLike) -> Array:
-        """``phi(s; T2, eta2) + K sign(s)`` (25)."""
-        phi = predefined_time_law(s, T=self.T2, eta=self.eta2, alpha=self.alpha, beta=self.beta)
-        return phi + self.K * self.switching(s)
+    def continuous(self, s: ArrayLike) -> Array:
+        """``phi(s; T2, eta2)`` of (25): ``r(s) = phi(s; T2, eta2) + K sign(s)``."""
+        return predefined_time_law(s, T=self.T2, eta=self.eta2, alpha=self.alpha, beta=self.beta)
 
     @property
     def switching_gain(self) -> Array:
@@ -85,6 +91,52 @@ class PredefinedTimeReachingLaw(AbstractReachingLaw):
     def predefined_time(self) -> Array:
         """``T2``: ``s' = -r(s)`` brings ``s`` to 0 before it (Lemma 1)."""
         return self.T2
+
+    @property
+    def law(self) -> ArctanLaw:
+        """The law of (25) as an [ArctanLaw][ptsmc_jax.ArctanLaw] (the same numbers)."""
+        return ArctanLaw(predefined_time=self.T2, eta=self.eta2, alpha=self.alpha, beta=self.beta)
+
+
+class LawReachingLaw(AbstractReachingLaw):
+    """``r(s) = Phi(|s|) sign(s) + K sign(s)``: (25) with any predefined-time law ``Phi`` in
+    place of Lemma 1's.
+
+    With an exact model, ``s`` reaches 0 before the law's predefined time; ``K`` must exceed
+    the bound on approximation error plus disturbance (39)-(40). The law's parameters are this
+    reaching law's, named with the suffix 2 (``T2`` for its predefined time, ``q2``, ...).
+
+    Args:
+        law: The predefined-time law, e.g. ``RationalLaw(predefined_time=0.5, q=0.5)``.
+        K: The switching gain ``>= 0``.
+        switching: The switching function in ``K sign(s)``.
+    """
+
+    law: AbstractPredefinedTimeLaw
+    K: Array = parameter(converter=real_array("K"), default=30.0, switching_gain=True, rank=-1)
+    switching: AbstractSwitching = eqx.field(default_factory=HardSign)
+
+    def __check_init__(self):
+        check_instance("law", self.law, AbstractPredefinedTimeLaw, hint=LAW_HINT)
+        check_nonnegative("K", self.K)
+
+    def parameter_declarations(self) -> Declarations:
+        """The law's parameters, named ``T2`` (its predefined time) and ``<name>2``."""
+        return law_declarations(self.law, lambda reaching: reaching.law, suffix="2", rank=-4)
+
+    def continuous(self, s: ArrayLike) -> Array:
+        """``Phi(|s|) sign(s)``."""
+        return self.law(s)
+
+    @property
+    def switching_gain(self) -> Array:
+        """``K``, as in (25)."""
+        return self.K
+
+    @property
+    def predefined_time(self) -> Array:
+        """The law's predefined time: ``s' = -r(s)`` brings ``s`` to 0 before it."""
+        return self.law.predefined_time
 
 
 class FixedTimeReachingLaw(AbstractReachingLaw):
@@ -111,16 +163,12 @@ class FixedTimeReachingLaw(AbstractReachingLaw):
         check_interval("v2", self.v2, lower=1.0)
         check_nonnegative("D2", self.D2)
 
-    def __call__(self, s: ArrayLike) -> Array:
-        """The reaching term of (51)."""
+    def continuous(self, s: ArrayLike) -> Array:
+        """``xi3 |s|^l3 sign(s) + xi4 |s|^l4 sign(s)`` of (51)."""
         s_abs = jnp.abs(jnp.asarray(s))
         l3 = switching_exponent(s_abs, self.v1)
         l4 = switching_exponent(s_abs, self.v2)
-        return (
-            self.xi3 * signed_power(s, l3)
-            + self.xi4 * signed_power(s, l4)
-            + self.D2 * self.switching(s)
-        )
+        return self.xi3 * signed_power(s, l3) + self.xi4 * signed_power(s, l4)
 
     @property
     def switching_gain(self) -> Array:
@@ -139,9 +187,9 @@ class ConstantRateReachingLaw(AbstractReachingLaw):
         check_nonnegative("rate", self.rate)
         check_nonnegative("K", self.K)
 
-    def __call__(self, s: ArrayLike) -> Array:
-        """``k s + K sign(s)``."""
-        return self.rate * s + self.K * self.switching(s)
+    def continuous(self, s: ArrayLike) -> Array:
+        """``k s``."""
+        return self.rate * s
 
     @property
     def switching_gain(self) -> Array:

@@ -7,9 +7,16 @@ import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike
 
-from .._core._validation import check_exponent, check_interval, check_positive, real_array
-from ._constraints import ABOVE_ONE, PREDEFINED_TIMES, UNIT_INTERVAL, parameter
+from .._core._validation import (
+    check_exponent,
+    check_instance,
+    check_interval,
+    check_positive,
+    real_array,
+)
+from ._constraints import ABOVE_ONE, PREDEFINED_TIMES, UNIT_INTERVAL, Declarations, parameter
 from ._functions import abs_power, saturated_singular_product, signed_power, switching_exponent
+from ._laws import LAW_HINT, AbstractPredefinedTimeLaw, ArctanLaw, law_declarations
 from ._predefined_time import predefined_time_law, predefined_time_law_slope
 
 
@@ -95,6 +102,52 @@ class PredefinedTimeSurface(AbstractSurface):
         )
         singular = saturated_singular_product(singular_coefficient, edot, e, self.eta1, h)
         return SurfaceRate(singular=singular, regular=regular * edot)
+
+    @property
+    def law(self) -> ArctanLaw:
+        """The surface's law as an [ArctanLaw][ptsmc_jax.ArctanLaw] (the same numbers)."""
+        return ArctanLaw(predefined_time=self.T1, eta=self.eta1, alpha=self.alpha, beta=self.beta)
+
+
+class LawSurface(AbstractSurface):
+    """The predefined-time surface (7) with any predefined-time law ``Phi`` in place of
+    Lemma 1's: ``s = e' + Phi(|e|) sign(e)``.
+
+    On ``s = 0``, ``e' = -Phi(|e|) sign(e)`` and ``e`` reaches 0 at the law's settling time,
+    before its predefined time. The derivative's term ``Phi'(|e|) e'`` is split as the law
+    says (`AbstractPredefinedTimeLaw.slope`): the part singular at ``e = 0`` is saturated (10),
+    the regular part is not, as for (8). The law's parameters are this surface's, named with
+    the suffix 1 (``T1`` for its predefined time, ``q1``, ``a1``, ...).
+
+    Args:
+        law: The predefined-time law, e.g. ``ExponentialLaw(predefined_time=0.5, q=0.5)``.
+    """
+
+    law: AbstractPredefinedTimeLaw
+
+    def __check_init__(self):
+        check_instance("law", self.law, AbstractPredefinedTimeLaw, hint=LAW_HINT)
+
+    def parameter_declarations(self) -> Declarations:
+        """The law's parameters, named ``T1`` (its predefined time) and ``<name>1``."""
+        return law_declarations(self.law, lambda surface: surface.law, suffix="1", rank=-4)
+
+    @property
+    def predefined_time(self) -> Array:
+        """The law's predefined time: on ``s = 0``, ``e`` reaches 0 before it."""
+        return self.law.predefined_time
+
+    def __call__(self, e: ArrayLike, edot: ArrayLike) -> Array:
+        """``s = e' + Phi(|e|) sign(e)``, (7) with the law ``Phi``."""
+        return jnp.asarray(edot) + self.law(e)
+
+    def rate_terms(self, e: ArrayLike, edot: ArrayLike, h: ArrayLike) -> SurfaceRate:
+        """``(sat_h(c(e) e' |e|^(-p)), regular(e) e')``, the law's split of ``Phi'(|e|) e'``."""
+        slope = self.law.slope(e)
+        singular = saturated_singular_product(
+            slope.singular_coefficient, edot, e, slope.singular_exponent, h
+        )
+        return SurfaceRate(singular=singular, regular=slope.regular * edot)
 
 
 class FixedTimeSurface(AbstractSurface):
