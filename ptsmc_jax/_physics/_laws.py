@@ -136,6 +136,14 @@ class AbstractPredefinedTimeLaw(eqx.Module):
     def slope(self, z: ArrayLike) -> LawSlope:
         """``Phi'(|z|)`` split into its singular and regular parts (`LawSlope`)."""
 
+    def check(self) -> None:
+        """Run the law's range checks (its ``__check_init__``) again: what its host runs
+        when `with_parameters` sets one of the law's parameters."""
+        for cls in type(self).__mro__:
+            check = cls.__dict__.get("__check_init__")
+            if check is not None:
+                check(self)
+
     def parameters(self) -> dict[str, ParameterInfo]:
         """The law's tunable parameters by field name, as its fields declare them
         (`law_parameter`)."""
@@ -434,7 +442,8 @@ class AldanaLopezLaw(AbstractPredefinedTimeLaw):
         return self.gamma() / self.predefined_time * jnp.sign(z) * abs_power(inner, self.k)
 
     def settling_time(self, z0: ArrayLike) -> Array:
-        """``Tc I_x(m_p, m_q)``."""
+        """``Tc I_x(m_p, m_q)``. Not differentiable in ``p``, ``q``, ``k`` (JAX's ``betainc``
+        has no gradient in its shape parameters); the law itself is."""
         m_p, m_q, _ = _weighted_beta(self.alpha, self.beta, self.p, self.q, self.k)
         fraction = _weighted_settling_fraction(
             _float(z0), self.alpha, self.beta, self.p, self.q, m_p, m_q

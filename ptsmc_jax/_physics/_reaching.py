@@ -118,6 +118,7 @@ class LawReachingLaw(AbstractReachingLaw):
 
     def __check_init__(self):
         check_instance("law", self.law, AbstractPredefinedTimeLaw, hint=LAW_HINT)
+        self.law.check()  # again here: with_parameters re-checks the host, not the law
         check_nonnegative("K", self.K)
 
     def parameter_declarations(self) -> Declarations:

@@ -127,6 +127,7 @@ class LawSurface(AbstractSurface):
 
     def __check_init__(self):
         check_instance("law", self.law, AbstractPredefinedTimeLaw, hint=LAW_HINT)
+        self.law.check()  # again here: with_parameters re-checks the host, not the law
 
     def parameter_declarations(self) -> Declarations:
         """The law's parameters, named ``T1`` (its predefined time) and ``<name>1``."""
