@@ -7,6 +7,7 @@ bound of Polyakov's fixed-time function.
 import itertools
 import json
 import math
+import re
 
 import diffrax
 import equinox as eqx
@@ -19,6 +20,9 @@ from helpers import scalar_observation
 from scipy.integrate import quad
 
 import ptsmc_jax as pj
+from ptsmc_jax import cli
+from ptsmc_jax._core._names import LAW_NAMES
+from ptsmc_jax._physics._laws import LAWS as LAWS_BY_NAME, parse_law
 
 # Two parameter sets per law: the defaults and one away from them.
 LAWS = [
@@ -340,3 +344,35 @@ def test_a_law_with_a_parameter_it_replaces_is_refused():
         pj.ptntsmc(eta2=0.5, reaching_law=pj.ExponentialLaw())
     with pytest.raises(TypeError, match="surface_law"):
         pj.ptntsmc(surface_law=0.5)  # pyright: ignore[reportArgumentType]
+
+
+# --- the command line -----------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--surface-law", "expo"], r"--surface-law = 'expo' is not allowed: the law 'expo'"),
+        (
+            ["--reaching-law", "rational:b=2"],
+            r"--reaching-law = 'rational:b=2' is not allowed: b is not a parameter",
+        ),
+        (
+            ["--surface-law", "gamma:a=1.5"],
+            r"--surface-law = 'gamma:a=1.5' is not allowed: a = 1.5 is not allowed",
+        ),
+        (["--surface-law", "gamma:a=x"], r"a = 'x' is not allowed .* must be a number"),
+        (
+            ["--controller", "linear", "--reaching-law", "arctan"],
+            r"--reaching-law is not allowed with --controller linear",
+        ),
+    ],
+)
+def test_bad_law_options_are_a_message_naming_them(argv, message, tmp_path, capsys):
+    assert cli.main(["sweep", "--n", "2", "--out", str(tmp_path / "out"), *argv]) == 2
+    assert re.search(message, capsys.readouterr().err)
+
+
+def test_the_command_line_offers_every_law():
+    assert tuple(LAWS_BY_NAME) == LAW_NAMES
+    assert isinstance(parse_law("aldana_lopez:k=1.2,q=1.8,p=0.4"), pj.AldanaLopezLaw)

@@ -8,6 +8,8 @@ import argparse
 import math
 from typing import Any
 
+from .._core._names import LAW_NAMES
+
 DESIGN_CHOICES = ("random", "sobol", "lhs", "grid")
 
 
@@ -21,6 +23,19 @@ def add_scenario_arguments(parser: argparse.ArgumentParser) -> None:
         "friction), sine, step, random, noise, each with NAME:key=value,... (e.g. "
         "friction+sine:amplitude=10,frequency=2), or none (default: friction)",
     )
+    for option, where, names in (
+        ("--surface-law", "the surface (7)", "T1, q1, a1, ..."),
+        ("--reaching-law", "the reaching law (25)", "T2, q2, a2, ..."),
+    ):
+        parser.add_argument(
+            option,
+            default=None,
+            metavar="NAME[:key=value,...]",
+            help=f"--controller ptntsmc only: the predefined-time law of {where} in place of "
+            f"Lemma 1's, one of {', '.join(LAW_NAMES)}, with parameters as in "
+            "exponential:q=0.5,predefined_time=0.5 (docs/families.md); its parameters are then "
+            f"named {names} (--params, tune --parameters)",
+        )
     parser.add_argument(
         "--vary",
         action="append",
@@ -207,6 +222,13 @@ def box_ranges(
     return {name: ranges.get(name, defaults.get(name)) for name in state_names}  # pyright: ignore
 
 
+def law_options(args: argparse.Namespace) -> dict[str, str]:
+    """``{"surface_law": spec, "reaching_law": spec}`` for the law options given (none: ``{}``,
+    so that the default command's records stay as they were)."""
+    keys = ("surface_law", "reaching_law")
+    return {key: getattr(args, key) for key in keys if getattr(args, key, None) is not None}
+
+
 def build_system(args: argparse.Namespace, controller: str, approximator: str) -> Any:
     """The paper's closed loop with ``--disturbance`` and the implementation effects."""
     import equinox as eqx
@@ -217,6 +239,19 @@ def build_system(args: argparse.Namespace, controller: str, approximator: str) -
 
     friction, disturbance = parse_disturbance(args.disturbance)
     system = paper_example(controller, approximator, friction=friction)
+    laws = law_options(args)
+    if laws:
+        from .._physics._controller import ptntsmc
+        from .._physics._laws import parse_law
+
+        if controller != "ptntsmc":
+            given = " and ".join(f"--{key.replace('_', '-')}" for key in laws)
+            raise ValueError(
+                f"{given} is not allowed with --controller {controller}: only ptntsmc has "
+                "predefined-time laws"
+            )
+        parsed = {key: parse_law(spec, f"--{key.replace('_', '-')}") for key, spec in laws.items()}
+        system = eqx.tree_at(lambda loop: loop.controller, system, ptntsmc(**parsed))
     limit = math.inf if args.actuator_limit is None else args.actuator_limit
     rate = math.inf if args.rate_limit is None else args.rate_limit
     sampled = (

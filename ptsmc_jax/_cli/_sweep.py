@@ -16,6 +16,7 @@ from ._scenario import (
     build_system,
     check_scenario_arguments,
     check_x0,
+    law_options,
     parse_x0,
     parse_x0_ranges,
 )
@@ -185,6 +186,7 @@ def run(args: argparse.Namespace) -> int:
         "disturbance": args.disturbance,
         "vary": args.vary,
         "params_file": args.params,
+        **law_options(args),
     }
     try:
         result = sweep(

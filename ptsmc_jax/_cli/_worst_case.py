@@ -17,6 +17,7 @@ from ._scenario import (
     build_system,
     check_scenario_arguments,
     check_x0,
+    law_options,
     parse_x0_ranges,
 )
 
@@ -164,6 +165,7 @@ def run(args: argparse.Namespace) -> int:
         "command": "ptsmc worst-case",
         "argv": sys.argv[1:],
         **{key: getattr(args, key) for key in _REPLAYED},
+        **law_options(args),
     }
     out = Path(args.out)
     results = {}
@@ -292,7 +294,8 @@ def replay(path: str | Path):
             f"--scenario {str(path)!r} was not written by ptsmc worst-case (no command line to "
             "rebuild the loop from)"
         )
-    args = argparse.Namespace(**{key: command.get(key) for key in _REPLAYED})
+    replayed = (*_REPLAYED, "surface_law", "reaching_law")
+    args = argparse.Namespace(**{key: command.get(key) for key in replayed})
     system = build_system(args, args.controller, args.approximator)
     if args.params:
         _, values = load_parameters(args.params)

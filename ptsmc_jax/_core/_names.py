@@ -4,6 +4,9 @@ from here."""
 
 CONTROLLERS: tuple[str, ...] = ("ptntsmc", "fixed_time", "finite_time", "linear")
 APPROXIMATORS: tuple[str, ...] = ("enn", "rbf", "exact", "none")
+#: The predefined-time laws of ``--surface-law`` and ``--reaching-law``
+#: (`ptsmc_jax._physics._laws.LAWS`).
+LAW_NAMES: tuple[str, ...] = ("arctan", "exponential", "rational", "gamma", "aldana_lopez")
 #: The initial-state samplers' command-line names (`ptsmc_jax._scenarios._samplers.SAMPLERS`).
 SAMPLER_NAMES: tuple[str, ...] = ("box", "grid", "log-radius")
 #: The worst-case search methods (`ptsmc_jax._search._methods.METHODS`).

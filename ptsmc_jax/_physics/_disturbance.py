@@ -280,7 +280,7 @@ def _parse_number(text: str) -> int | float | None:
         return None
 
 
-def _parse_term(term: str) -> tuple[str, dict[str, int | float]]:
+def parse_term(term: str) -> tuple[str, dict[str, int | float]]:
     """Split ``NAME`` or ``NAME:key=value,...`` into the name and its parameters."""
     name, colon, rest = (part.strip() for part in term.partition(":"))
     if not name:
@@ -346,7 +346,7 @@ def parse_disturbance(spec: str) -> tuple[bool, AbstractDisturbance]:
     friction = False
     disturbances: list[AbstractDisturbance] = []
     for term in terms:
-        name, values = _parse_term(term)
+        name, values = parse_term(term)
         if name in (_FRICTION, _NONE):
             if values or ":" in term:
                 raise ValueError(f"term {term!r} is not allowed: {name} takes no parameters")

@@ -32,6 +32,7 @@ from ._constraints import (
     Declarations,
     ParameterInfo,
 )
+from ._disturbance import parse_term
 from ._functions import abs_power, signed_power
 from ._predefined_time import (
     predefined_time_law,
@@ -515,7 +516,8 @@ class FixedTimeLaw(AbstractPredefinedTimeLaw):
         return LawSlope(singular, _broadcast(1 - self.p, regular), regular)
 
 
-#: The laws by command-line name (``--surface-law NAME:key=value,...``).
+#: The laws by command-line name (``--surface-law NAME:key=value,...``), the names of
+#: ``LAW_NAMES``.
 LAWS: dict[str, type[AbstractPredefinedTimeLaw]] = {
     "arctan": ArctanLaw,
     "exponential": ExponentialLaw,
@@ -523,3 +525,42 @@ LAWS: dict[str, type[AbstractPredefinedTimeLaw]] = {
     "gamma": GammaLaw,
     "aldana_lopez": AldanaLopezLaw,
 }
+
+
+def parse_law(spec: str, option: str = "law") -> AbstractPredefinedTimeLaw:
+    """Read ``NAME`` or ``NAME:key=value,...`` (the ``--disturbance`` style) into a law, e.g.
+    ``"exponential:q=0.5,predefined_time=0.4"`` -> ``ExponentialLaw(predefined_time=0.4,
+    q=0.5)``. NAME is a key of `LAWS`, the keys are the fields of its class.
+
+    Raises:
+        ValueError: Naming ``option`` and ``spec``, for an unknown name or key, a value that
+            is not a number, or one outside the law's admissible range.
+    """
+    if not isinstance(spec, str):
+        raise ValueError(
+            f"{option} = {spec!r} is not allowed: it must be a string such as {_EXAMPLE!r}"
+        )
+    try:
+        name, values = parse_term(spec.strip())
+    except ValueError as error:
+        raise ValueError(f"{option} = {spec!r} is not allowed: {error}") from None
+    if name not in LAWS:
+        raise ValueError(
+            f"{option} = {spec!r} is not allowed: the law {name!r} is not one of "
+            f"{sorted(LAWS)} (e.g. {_EXAMPLE!r})"
+        )
+    cls = LAWS[name]
+    fields = [field.name for field in dataclasses.fields(cls)]
+    unknown = sorted(set(values) - set(fields))
+    if unknown:
+        raise ValueError(
+            f"{option} = {spec!r} is not allowed: {', '.join(unknown)} is not a parameter of "
+            f"the {name} law; its parameters are {fields}"
+        )
+    try:
+        return cls(**values)
+    except ValueError as error:
+        raise ValueError(f"{option} = {spec!r} is not allowed: {error}") from None
+
+
+_EXAMPLE = "exponential:q=0.5,predefined_time=0.5"
