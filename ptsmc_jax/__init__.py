@@ -79,11 +79,14 @@ if TYPE_CHECKING:
     from ._physics._controller import (
         AbstractController as AbstractController,
         ControlOutput as ControlOutput,
+        PrescribedTimeController as PrescribedTimeController,
         SlidingModeController as SlidingModeController,
         TerminalSlidingModeController as TerminalSlidingModeController,
         finite_time_smc as finite_time_smc,
         fixed_time_smc as fixed_time_smc,
         linear_smc as linear_smc,
+        prescribed_gain as prescribed_gain,
+        prescribed_time_smc as prescribed_time_smc,
         ptntsmc as ptntsmc,
     )
     from ._physics._disturbance import (

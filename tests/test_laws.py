@@ -376,3 +376,42 @@ def test_bad_law_options_are_a_message_naming_them(argv, message, tmp_path, caps
 def test_the_command_line_offers_every_law():
     assert tuple(LAWS_BY_NAME) == LAW_NAMES
     assert isinstance(parse_law("aldana_lopez:k=1.2,q=1.8,p=0.4"), pj.AldanaLopezLaw)
+
+
+# --- prescribed-time control ----------------------------------------------------------------
+
+
+def test_the_prescribed_gain_gives_the_closed_form_until_it_is_frozen():
+    T, c, hold, z0 = 1.0, 2.5, 0.05, 3.0
+    gain, rate = pj.prescribed_gain(jnp.asarray([0.0, 0.5, 0.95, 0.99]), T, c, hold)
+    np.testing.assert_allclose(gain, [2.5, 5.0, 50.0, 50.0], rtol=1e-12)
+    np.testing.assert_allclose(rate, [2.5, 10.0, 0.0, 0.0], rtol=1e-12)
+    # z' = -mu(t) z: z(t) = z0 (1 - t/T)^c up to the freeze, then exp(-(c/hold)(t - t_s)).
+    rollout = pj.integrate(
+        lambda t, z, args: -pj.prescribed_gain(t, T, c, hold)[0] * z,
+        lambda t, z: scalar_observation(z),
+        jnp.asarray(z0),
+        t0=0.0,
+        t1=1.0,
+        dt=1e-4,
+        solver=diffrax.Heun(),
+        save_every=1,
+    )
+    time = np.asarray(rollout.ts)
+    z = np.asarray(rollout.observations.tracking_error)
+    before = time <= T - hold
+    np.testing.assert_allclose(z[before], z0 * (1 - time[before] / T) ** c, rtol=1e-5)
+    after = z0 * (hold / T) ** c * np.exp(-(c / hold) * (time[~before] - (T - hold)))
+    np.testing.assert_allclose(z[~before], after, rtol=1e-3)
+
+
+def test_prescribed_time_control_settles_before_t1_plus_t2_from_far_and_near():
+    system = pj.paper_example("prescribed_time", "exact", friction=False)
+    bound = system.controller.predefined_bound
+    assert bound == 1.0
+    for x0 in [(1e-3, 0.0), (1.0, 0.0), (0.0, 5.0), (30.0, 0.0)]:
+        response = pj.simulate(system, x0, t1=1.2, dt=1e-4, save_every=None, tolerance=1e-4)
+        assert bool(response.successful), x0
+        assert float(response.metrics.settling_time) < bound, x0
+        if x0[0] == 30.0:  # far out, |e| enters the band 1e-4 only near the prescribed time
+            assert float(response.metrics.settling_time) > 0.9

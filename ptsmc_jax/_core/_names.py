@@ -2,7 +2,13 @@
 that ``ptsmc ... --help`` answers at once; the modules that build the objects import them
 from here."""
 
-CONTROLLERS: tuple[str, ...] = ("ptntsmc", "fixed_time", "finite_time", "linear")
+CONTROLLERS: tuple[str, ...] = (
+    "ptntsmc",
+    "fixed_time",
+    "finite_time",
+    "linear",
+    "prescribed_time",
+)
 APPROXIMATORS: tuple[str, ...] = ("enn", "rbf", "exact", "none")
 #: The predefined-time laws of ``--surface-law`` and ``--reaching-law``
 #: (`ptsmc_jax._physics._laws.LAWS`).

@@ -190,7 +190,10 @@ class ClosedLoop(eqx.Module):
         # One forward-and-reverse pass gives fhat and dfhat/dtheta for the adaptive law.
         fhat, gradient = eqx.filter_value_and_grad(lambda a: a(delta))(approximator)
         gain = self.nominal_plant.input_gain(measured)
-        output = self.controller(e, edot, reference.acceleration, fhat, gain)
+        if self.controller.time_varying:
+            output = self.controller(e, edot, reference.acceleration, fhat, gain, t=t)  # pyright: ignore[reportCallIssue]
+        else:
+            output = self.controller(e, edot, reference.acceleration, fhat, gain)
         rates = eqx.filter(self.adaptation.from_gradient(gradient, output.sliding), eqx.is_array)
         return reference, output, fhat, rates
 

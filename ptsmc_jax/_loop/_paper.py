@@ -18,6 +18,7 @@ from .._physics._controller import (
     finite_time_smc,
     fixed_time_smc,
     linear_smc,
+    prescribed_time_smc,
     ptntsmc,
 )
 from .._physics._friction import NoFriction, StribeckFriction
@@ -25,7 +26,7 @@ from .._physics._plant import SingleJointArm
 from .._physics._reference import SinusoidalReference
 from ._closed_loop import ClosedLoop
 
-ControllerName = Literal["ptntsmc", "fixed_time", "finite_time", "linear"]
+ControllerName = Literal["ptntsmc", "fixed_time", "finite_time", "linear", "prescribed_time"]
 ApproximatorName = Literal["enn", "rbf", "exact", "none"]
 from .._core._names import APPROXIMATORS as APPROXIMATORS, CONTROLLERS as CONTROLLERS  # noqa: E402
 
@@ -62,6 +63,8 @@ def default_controller(name: str) -> AbstractController:
         return finite_time_smc()
     if name == "linear":
         return linear_smc()
+    if name == "prescribed_time":
+        return prescribed_time_smc()
     raise ValueError(f"controller = {name!r} is not allowed: use one of {CONTROLLERS}")
 
 
@@ -80,8 +83,9 @@ def paper_example(
     Args:
         controller: ``"ptntsmc"`` (24), [ptntsmc][ptsmc_jax.ptntsmc]; ``"fixed_time"``
             (50)-(51), [fixed_time_smc][ptsmc_jax.fixed_time_smc]; ``"finite_time"`` (the
-            non-singular terminal SMC), [finite_time_smc][ptsmc_jax.finite_time_smc]; or
-            ``"linear"``, [linear_smc][ptsmc_jax.linear_smc].
+            non-singular terminal SMC), [finite_time_smc][ptsmc_jax.finite_time_smc];
+            ``"linear"``, [linear_smc][ptsmc_jax.linear_smc]; or ``"prescribed_time"``
+            (time-varying gains), [prescribed_time_smc][ptsmc_jax.prescribed_time_smc].
         approximator: ``"enn"``, the emotional network (12)-(18) on a 5 x 5 grid with its
             adaptive laws (34)-(37) ([EmotionalNN][ptsmc_jax.EmotionalNN],
             [enn_adaptation][ptsmc_jax.enn_adaptation]); ``"rbf"``, a plain RBF network

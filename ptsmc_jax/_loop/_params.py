@@ -25,7 +25,7 @@ from jaxtyping import Array, ArrayLike, Float
 from .._core._validation import check_instance, check_nonnegative, real_array
 from .._execute import write_json
 from .._physics._constraints import INTERVAL_MARGIN, POSITIVE, Constraint, ParameterInfo, above
-from .._physics._controller import TerminalSlidingModeController
+from .._physics._controller import PrescribedTimeController, TerminalSlidingModeController
 from .._physics._surface import (
     FixedTimeSurface,
     LawSurface,
@@ -153,6 +153,8 @@ def controller_name(system: ClosedLoop) -> str:
             return name
     if isinstance(system.controller, TerminalSlidingModeController):
         return "finite_time"
+    if isinstance(system.controller, PrescribedTimeController):
+        return "prescribed_time"
     return type(system.controller).__name__
 
 

@@ -1,7 +1,7 @@
 """Controllers: compositions of a sliding surface, a saturation and a reaching law, (24)."""
 
 import abc
-from typing import NamedTuple
+from typing import ClassVar, NamedTuple
 
 import equinox as eqx
 import jax
@@ -58,6 +58,11 @@ class AbstractController(eqx.Module):
     """
 
     reaching_law: eqx.AbstractVar[AbstractReachingLaw]
+
+    #: Whether the control depends on time: then the closed loop calls it with ``t=t`` as a
+    #: keyword after the other arguments (`PrescribedTimeController`); the others are called
+    #: without it.
+    time_varying: ClassVar[bool] = False
 
     def check_scalar_gains(self) -> None:
         """Raise ``ValueError`` unless every gain (inexact-array leaf) is a scalar.
@@ -475,5 +480,155 @@ def finite_time_smc(
         beta=beta,
         p=p,
         q=q,
+        reaching_law=ConstantRateReachingLaw(rate=rate, K=K, switching=switching),
+    )
+
+
+def prescribed_gain(
+    t: ArrayLike, T: ArrayLike, c: ArrayLike, hold: ArrayLike
+) -> tuple[Array, Array]:
+    """The time-varying gain ``mu(t) = c / (T - t)`` of prescribed-time control (Song et al.
+    2017) and its derivative ``c / (T - t)^2``, frozen from ``t_s = T - hold`` on: ``(c/hold,
+    0)`` for ``t >= t_s`` (the switch to the frozen-time system of Shakouri).
+
+    ``z' = -mu(t) z`` gives ``z(t) = z0 (1 - t/T)^c`` up to ``t_s``: ``|z(t_s)| = |z0|
+    (hold/T)^c``, and exponential decay at the rate ``c/hold`` after it, with a bounded gain.
+    Without the freeze (``hold -> 0``) every ``z0`` reaches 0 exactly at ``T`` and the gain
+    grows without bound as ``t -> T``.
+    """
+    t = jnp.asarray(t)
+    frozen = t >= T - hold
+    remaining = jnp.where(frozen, hold, T - jnp.where(frozen, 0.0, t))
+    gain = c / remaining
+    return gain, jnp.where(frozen, jnp.zeros_like(gain), gain / remaining)
+
+
+_PRESCRIBED_TIMES = "T1 and T2 are the prescribed times the user chooses (e = 0 at T1 + T2)"
+
+
+class PrescribedTimeController(AbstractController):
+    """Prescribed-time sliding-mode control with time-varying gains (Song et al. 2017):
+
+        s = e' + mu1(t) e,                          mu1(t) = c1 / (T1 + T2 - t)
+        u = (1/g) [ xd'' - fhat - mu1 e' - mu1' e - mu2(t) s - r(s) ],   mu2(t) = c2 / (T2 - t)
+
+    With ``fhat = f`` and no disturbance, ``s' = -mu2(t) s - r(s)``: ``s = 0`` by ``T2``
+    whatever ``s(0)``; on ``s = 0``, ``e' = -mu1(t) e`` and ``e(t) = e(T2) ((T - t)/(T - T2))^c1``
+    reaches 0 *exactly* at the prescribed time ``T = T1 + T2``, from every initial state.
+    The price is the gain: ``mu1`` and ``mu2`` grow without bound as ``t`` approaches their
+    times, and so does the input wherever ``e`` or ``s`` is not exactly on its ideal
+    trajectory (a disturbance, a discretisation error). Each gain is therefore frozen at its
+    value ``c/hold`` from ``hold`` seconds before its time on (`prescribed_gain`): the switch
+    to the frozen-time system of A. Shakouri, "On the prescribed-time attractivity and
+    frozen-time eigenvalues of linear time-varying systems" (arXiv:2112.12120), which shows
+    that the frozen system near the convergence time is exponentially stable. With the freeze
+    ``e`` is at ``|e(T2)| (hold/T1)^c1`` at ``T - hold`` and decays exponentially after it.
+    ``c1 >= 2`` keeps ``mu1' e ~ (T - t)^(c1 - 2)`` bounded on the ideal trajectory.
+
+    References: Y. Song, Y. Wang, J. Holloway, M. Krstic, "Time-varying feedback for
+    regulation of normal-form nonlinear systems in prescribed finite time", Automatica 83
+    (2017) 243-251.
+
+    The controller's call takes the time ``t`` (`AbstractController.time_varying`).
+    """
+
+    time_varying: ClassVar[bool] = True
+
+    T1: Array = parameter(converter=real_array("T1"), default=0.5, fixed=_PRESCRIBED_TIMES, rank=-4)
+    T2: Array = parameter(converter=real_array("T2"), default=0.5, fixed=_PRESCRIBED_TIMES, rank=-4)
+    c1: Array = parameter(converter=real_array("c1"), default=3.0, rank=-3)
+    c2: Array = parameter(converter=real_array("c2"), default=2.0, rank=-3)
+    hold: Array = parameter(converter=real_array("hold"), default=0.01, tuned_by_default=False)
+    reaching_law: AbstractReachingLaw = eqx.field(default_factory=ConstantRateReachingLaw)
+
+    def __check_init__(self):
+        check_positive("T1", self.T1)
+        check_positive("T2", self.T2)
+        check_positive("c1", self.c1)
+        check_positive("c2", self.c2)
+        check_positive("hold", self.hold)
+        check_instance(
+            "reaching_law",
+            self.reaching_law,
+            AbstractReachingLaw,
+            hint="e.g. ConstantRateReachingLaw()",
+        )
+        if not isinstance(self.hold, Tracer) and not isinstance(self.T2, Tracer):
+            check_interval("hold", self.hold, upper=float(np.min(np.asarray(self.T2))))
+
+    @property
+    def predefined_bound(self) -> float | None:
+        """``T1 + T2``: the prescribed time at which ``e`` reaches 0 (ideal, without the
+        freeze)."""
+        return float(self.T1) + float(self.T2)
+
+    def sliding_variable(self, e: ArrayLike, edot: ArrayLike, t: ArrayLike) -> Array:
+        """``s = e' + mu1(t) e``."""
+        mu1, _ = prescribed_gain(t, self.T1 + self.T2, self.c1, self.hold)
+        return jnp.asarray(edot) + mu1 * jnp.asarray(e)
+
+    def __call__(
+        self,
+        e: ArrayLike,
+        edot: ArrayLike,
+        reference_acceleration: ArrayLike,
+        fhat: ArrayLike,
+        input_gain: ArrayLike,
+        t: ArrayLike = 0.0,
+    ) -> ControlOutput:
+        """``(u, s)`` of the prescribed-time control at time ``t``."""
+        e, edot = jnp.asarray(e), jnp.asarray(edot)
+        mu1, mu1_rate = prescribed_gain(t, self.T1 + self.T2, self.c1, self.hold)
+        mu2, _ = prescribed_gain(t, self.T2, self.c2, self.hold)
+        s = edot + mu1 * e
+        acceleration = (
+            jnp.asarray(reference_acceleration)
+            - jnp.asarray(fhat)
+            - mu1 * edot
+            - mu1_rate * e
+            - mu2 * s
+            - self.reaching_law(s)
+        )
+        return ControlOutput(control=acceleration / jnp.asarray(input_gain), sliding=s)
+
+
+def prescribed_time_smc(
+    *,
+    T1: ArrayLike = 0.5,
+    T2: ArrayLike = 0.5,
+    c1: ArrayLike = 3.0,
+    c2: ArrayLike = 2.0,
+    hold: ArrayLike = 0.01,
+    rate: ArrayLike = 10.0,
+    K: ArrayLike = 30.0,
+    switching: AbstractSwitching | None = None,
+) -> PrescribedTimeController:
+    """Prescribed-time SMC with time-varying gains (Song et al. 2017), frozen ``hold`` seconds
+    before their times (`PrescribedTimeController`): ``e = 0`` exactly at ``T1 + T2`` in the
+    ideal loop, from every initial state, at the price of a gain that grows as ``t`` nears it.
+
+    Args:
+        T1: The surface's share of the prescribed time ``T1 + T2`` [s].
+        T2: The reaching phase's prescribed time [s].
+        c1: Exponent ``> 0`` of the surface's decay ``(1 - t/T)^c1`` (``>= 2``: bounded
+            ideal input).
+        c2: Exponent ``> 0`` of the reaching phase's decay.
+        hold: How long before each prescribed time its gain is frozen [s], ``< T2``.
+        rate: The constant rate of the reaching law ``rate s + K sign(s)``.
+        K: The switching gain ``>= 0``; must exceed the bound on approximation error plus
+            disturbance.
+        switching: The switching function in ``K sign(s)``: ``None`` gives
+            [HardSign][ptsmc_jax.HardSign].
+
+    Returns:
+        A [PrescribedTimeController][ptsmc_jax.PrescribedTimeController].
+    """
+    switching = _switching(switching)
+    return PrescribedTimeController(
+        T1=T1,
+        T2=T2,
+        c1=c1,
+        c2=c2,
+        hold=hold,
         reaching_law=ConstantRateReachingLaw(rate=rate, K=K, switching=switching),
     )
