@@ -52,6 +52,7 @@ nav:
   - Robustness: robustness.md
   - Worst-case search: worst_case.md
   - Gain tuning: tuning.md
+  - Predefined-time laws compared: families.md
   - Benchmarks: benchmarks.md
   - API:
       - Predefined-time law and elementary functions: api/law.md

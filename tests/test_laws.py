@@ -321,7 +321,8 @@ def test_law_parameters_are_named_by_their_place_and_tunable(tmp_path):
     assert tuned_by_default == ["q1", "q2", "K"]
     assert "predefined times" in str(declared["T1"].info.fixed)
     tuned = pj.with_parameters(system, {"q1": 0.3, "a2": 2.0})
-    assert float(tuned.controller.surface.law.q) == 0.3
+    assert float(pj.get_parameters(tuned)["q1"]) == 0.3
+    assert float(pj.get_parameters(system)["q1"]) == 0.6  # (a copy: the original is unchanged)
     with pytest.raises(ValueError, match=r"q = 1.5 is not allowed: q must lie in \(0, 1\)"):
         pj.with_parameters(system, {"q1": 1.5})
 
@@ -334,7 +335,9 @@ def test_every_law_drives_the_exact_model_loop_within_its_bound():
         system = eqx.tree_at(lambda s: s.controller, base, controller)
         response = pj.simulate(system, (1.0, 0.0), t1=1.5, dt=1e-4, save_every=None, tolerance=1e-3)
         assert bool(response.successful), law
-        assert float(response.metrics.settling_time) < controller.predefined_bound, law
+        bound = controller.predefined_bound
+        assert bound is not None
+        assert float(response.metrics.settling_time) < bound, law
 
 
 def test_a_law_with_a_parameter_it_replaces_is_refused():
@@ -408,6 +411,7 @@ def test_the_prescribed_gain_gives_the_closed_form_until_it_is_frozen():
 def test_prescribed_time_control_settles_before_t1_plus_t2_from_far_and_near():
     system = pj.paper_example("prescribed_time", "exact", friction=False)
     bound = system.controller.predefined_bound
+    assert bound is not None
     assert bound == 1.0
     for x0 in [(1e-3, 0.0), (1.0, 0.0), (0.0, 5.0), (30.0, 0.0)]:
         response = pj.simulate(system, x0, t1=1.2, dt=1e-4, save_every=None, tolerance=1e-4)

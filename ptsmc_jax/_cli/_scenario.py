@@ -251,7 +251,10 @@ def build_system(args: argparse.Namespace, controller: str, approximator: str) -
                 "predefined-time laws"
             )
         parsed = {key: parse_law(spec, f"--{key.replace('_', '-')}") for key, spec in laws.items()}
-        system = eqx.tree_at(lambda loop: loop.controller, system, ptntsmc(**parsed))
+        with_laws = ptntsmc(
+            surface_law=parsed.get("surface_law"), reaching_law=parsed.get("reaching_law")
+        )
+        system = eqx.tree_at(lambda loop: loop.controller, system, with_laws)
     limit = math.inf if args.actuator_limit is None else args.actuator_limit
     rate = math.inf if args.rate_limit is None else args.rate_limit
     sampled = (

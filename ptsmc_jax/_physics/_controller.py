@@ -496,7 +496,7 @@ def prescribed_gain(
     Without the freeze (``hold -> 0``) every ``z0`` reaches 0 exactly at ``T`` and the gain
     grows without bound as ``t -> T``.
     """
-    t = jnp.asarray(t)
+    t, T, c, hold = (jnp.asarray(x) for x in (t, T, c, hold))
     frozen = t >= T - hold
     remaining = jnp.where(frozen, hold, T - jnp.where(frozen, 0.0, t))
     gain = c / remaining

@@ -123,7 +123,11 @@ class AbstractPredefinedTimeLaw(eqx.Module):
     least upper bound). Values and gradients are finite at ``z = 0``.
     """
 
-    predefined_time: eqx.AbstractVar[Array]
+    @property
+    @abc.abstractmethod
+    def predefined_time(self) -> Array:
+        """``Tc``: the least upper bound of the settling time (a field of every law but
+        `FixedTimeLaw`, where it follows from the gains)."""
 
     @abc.abstractmethod
     def __call__(self, z: ArrayLike) -> Array:
@@ -155,12 +159,6 @@ class AbstractPredefinedTimeLaw(eqx.Module):
         }
 
 
-def _predefined_time_field() -> Any:
-    return law_parameter(
-        converter=real_array("predefined_time"), default=0.5, fixed=PREDEFINED_TIMES
-    )
-
-
 class ArctanLaw(AbstractPredefinedTimeLaw):
     """The law of Lemma 1 (2), used in (7), (25), (44):
 
@@ -172,14 +170,16 @@ class ArctanLaw(AbstractPredefinedTimeLaw):
     (2 Tc/pi) arctan(|z0|^eta)`` is ``alpha = 2^(-eta) beta``. Computed by `predefined_time_law`,
     `predefined_time_law_slope` and `predefined_time_settling_time`: the paper's numbers.
 
-    Args:
+    Attributes:
         predefined_time: ``Tc > 0`` (``T1`` of (7), ``T2`` of (25)).
         eta: Exponent ``0 < eta < 1``.
         alpha: Coefficient ``> 0`` of the low power.
         beta: Coefficient ``> 0`` of the high power.
     """
 
-    predefined_time: Array = _predefined_time_field()
+    predefined_time: Array = law_parameter(  # pyright: ignore[reportIncompatibleMethodOverride]
+        converter=real_array("predefined_time"), default=0.5, fixed=PREDEFINED_TIMES
+    )
     eta: Array = law_parameter(
         converter=real_array("eta"), default=0.2, constraint=UNIT_INTERVAL, tuned_by_default=True
     )
@@ -219,12 +219,14 @@ class ExponentialLaw(AbstractPredefinedTimeLaw):
     computed as ``-Tc expm1(-|z0|^q)``, exact for tiny ``z0``. ``Phi`` grows like
     ``exp(r^q)``: it overflows for ``|z|^q`` above about 88 (float32) or 709 (float64).
 
-    Args:
+    Attributes:
         predefined_time: ``Tc > 0``.
         q: Exponent ``0 < q < 1``.
     """
 
-    predefined_time: Array = _predefined_time_field()
+    predefined_time: Array = law_parameter(  # pyright: ignore[reportIncompatibleMethodOverride]
+        converter=real_array("predefined_time"), default=0.5, fixed=PREDEFINED_TIMES
+    )
     q: Array = law_parameter(
         converter=real_array("q"), default=0.5, constraint=UNIT_INTERVAL, tuned_by_default=True
     )
@@ -258,13 +260,15 @@ class RationalLaw(AbstractPredefinedTimeLaw):
 
     ``a > 0``, ``0 < q < 1``. It grows only polynomially (like ``r^(1+q)``).
 
-    Args:
+    Attributes:
         predefined_time: ``Tc > 0``.
         q: Exponent ``0 < q < 1``.
         a: Offset ``a > 0``: ``T(z0) = Tc/2`` at ``|z0|^q = a``.
     """
 
-    predefined_time: Array = _predefined_time_field()
+    predefined_time: Array = law_parameter(  # pyright: ignore[reportIncompatibleMethodOverride]
+        converter=real_array("predefined_time"), default=0.5, fixed=PREDEFINED_TIMES
+    )
     q: Array = law_parameter(
         converter=real_array("q"), default=0.5, constraint=UNIT_INTERVAL, tuned_by_default=True
     )
@@ -307,13 +311,15 @@ class GammaLaw(AbstractPredefinedTimeLaw):
     family holds for ``a q <= 1``; ``a >= 1`` makes ``Phi'``'s second term singular as well,
     and ``a = 1`` is `ExponentialLaw`.)
 
-    Args:
+    Attributes:
         predefined_time: ``Tc > 0``.
         q: Exponent ``0 < q < 1``.
         a: Shape ``0 < a < 1`` of the Gamma function.
     """
 
-    predefined_time: Array = _predefined_time_field()
+    predefined_time: Array = law_parameter(  # pyright: ignore[reportIncompatibleMethodOverride]
+        converter=real_array("predefined_time"), default=0.5, fixed=PREDEFINED_TIMES
+    )
     q: Array = law_parameter(
         converter=real_array("q"), default=0.5, constraint=UNIT_INTERVAL, tuned_by_default=True
     )
@@ -406,7 +412,7 @@ class AldanaLopezLaw(AbstractPredefinedTimeLaw):
     0``, ``0 < p < q``, ``k p < 1 < k q``, and ``k p - 1 + q - p > 0`` (so that the second
     term of ``Phi'`` is regular at 0; always so for ``k <= 1``).
 
-    Args:
+    Attributes:
         predefined_time: ``Tc > 0``.
         alpha: Coefficient ``> 0`` of the low power.
         beta: Coefficient ``> 0`` of the high power.
@@ -415,7 +421,9 @@ class AldanaLopezLaw(AbstractPredefinedTimeLaw):
         k: The outer exponent.
     """
 
-    predefined_time: Array = _predefined_time_field()
+    predefined_time: Array = law_parameter(  # pyright: ignore[reportIncompatibleMethodOverride]
+        converter=real_array("predefined_time"), default=0.5, fixed=PREDEFINED_TIMES
+    )
     alpha: Array = law_parameter(converter=real_array("alpha"), default=1.0, tuned_by_default=True)
     beta: Array = law_parameter(converter=real_array("beta"), default=1.0, tuned_by_default=True)
     p: Array = law_parameter(converter=real_array("p"), default=0.5, constraint=UNIT_INTERVAL)
@@ -487,7 +495,7 @@ class FixedTimeLaw(AbstractPredefinedTimeLaw):
         check_interval("q", self.q, lower=1.0)
 
     @property
-    def predefined_time(self) -> Array:  # pyright: ignore[reportIncompatibleVariableOverride]
+    def predefined_time(self) -> Array:
         """The least upper bound of the settling time."""
         return _weighted_beta(self.alpha, self.beta, self.p, self.q, 1.0)[2]
 
@@ -549,7 +557,7 @@ def parse_law(spec: str, option: str = "law") -> AbstractPredefinedTimeLaw:
             f"{option} = {spec!r} is not allowed: the law {name!r} is not one of "
             f"{sorted(LAWS)} (e.g. {_EXAMPLE!r})"
         )
-    cls = LAWS[name]
+    cls: Any = LAWS[name]
     fields = [field.name for field in dataclasses.fields(cls)]
     unknown = sorted(set(values) - set(fields))
     if unknown:

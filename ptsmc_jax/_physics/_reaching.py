@@ -106,7 +106,7 @@ class LawReachingLaw(AbstractReachingLaw):
     the bound on approximation error plus disturbance (39)-(40). The law's parameters are this
     reaching law's, named with the suffix 2 (``T2`` for its predefined time, ``q2``, ...).
 
-    Args:
+    Attributes:
         law: The predefined-time law, e.g. ``RationalLaw(predefined_time=0.5, q=0.5)``.
         K: The switching gain ``>= 0``.
         switching: The switching function in ``K sign(s)``.

@@ -119,7 +119,7 @@ class LawSurface(AbstractSurface):
     the regular part is not, as for (8). The law's parameters are this surface's, named with
     the suffix 1 (``T1`` for its predefined time, ``q1``, ``a1``, ...).
 
-    Args:
+    Attributes:
         law: The predefined-time law, e.g. ``ExponentialLaw(predefined_time=0.5, q=0.5)``.
     """
 
