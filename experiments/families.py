@@ -42,6 +42,7 @@ import jax
 
 jax.config.update("jax_enable_x64", True)
 
+import diffrax  # noqa: E402
 import equinox as eqx  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import matplotlib  # noqa: E402
@@ -53,6 +54,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import ptsmc_jax as pt  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
+SOLVERS = {"heun": diffrax.Heun(), "euler": diffrax.Euler()}
 LAW_CLASSES = {
     "arctan": pt.ArctanLaw,
     "exponential": pt.ExponentialLaw,
@@ -79,27 +81,33 @@ class FamiliesConfig:
     # Part 1.
     decades: tuple[float, float, int] = (-6.0, 6.0, 13)
     band: float = 1e-7
+    # Heun: with explicit Euler at this step the Gamma law's loop stalls above the band (the
+    # singular slope |e|^(-aq) makes Euler's error in s larger than the law's pull near 0).
+    decades_solver: str = "heun"
     decades_dt: float = 2e-5
     decades_t1: float = 1.2
+    prescribed_holds: tuple[float, ...] = (0.05, 0.01, 0.002, 0.0005)
+    prescribed_dt: float = 1e-4
+    prescribed_noise: float = 1e-4
     # Part 2.
     seeds: tuple[int, ...] = (0, 1, 2, 3, 4)
     actuator_limit: float = 100.0
     tune_method: str = "cmaes"
-    tune_steps: int = 6
+    tune_steps: int = 12
     population_size: int = 8
     batch_size: int = 8
     heldout_size: int = 8
     t1: float = 1.0
     dt: float = 5e-4
     evaluation_t1: float = 2.0
-    evaluation_states: int = 24
+    evaluation_states: int = 48
     evaluation_seed: int = 1000
     tolerance: float = 1e-2
     # A 2 Hz sine added to the acceleration, as on the Robustness page; the margin K - ell is
     # about 8 rad/s^2 at the default K = 30.
     disturbance_amplitudes: tuple[float, ...] = (0.0, 20.0, 40.0, 80.0, 160.0)
     disturbance_frequency: float = 2.0
-    worst_case_budget: int = 24
+    worst_case_budget: int = 48
     worst_case_batch: int = 8
     out: str = "results/families"
 
@@ -145,20 +153,29 @@ def settling_by_decade(config: FamiliesConfig) -> dict[str, Any]:
                 x0,
                 t1=config.decades_t1,
                 dt=config.decades_dt,
+                solver=SOLVERS[config.decades_solver],
                 save_every=None,
                 tolerance=config.band,
                 throw=False,
             )
-            return response.metrics.settling_time, response.successful
+            return (
+                response.metrics.settling_time,
+                response.successful,
+                response.metrics.peak_control,
+            )
 
         start = time.perf_counter()
-        settling, successful = jax.jit(jax.vmap(one))(x0s)
+        settling, successful, peak_u = jax.jit(jax.vmap(one))(x0s)
         entry: dict[str, Any] = {
             "measured": [
                 float(t) if ok and math.isfinite(float(t)) else None
                 for t, ok in zip(np.asarray(settling), np.asarray(successful), strict=True)
             ],
             "diverged": [not bool(ok) for ok in np.asarray(successful)],
+            "peak_u": [
+                float(u) if ok else None
+                for u, ok in zip(np.asarray(peak_u), np.asarray(successful), strict=True)
+            ],
             "bound": controller.predefined_bound,
             "wall_s": time.perf_counter() - start,
         }
@@ -169,7 +186,52 @@ def settling_by_decade(config: FamiliesConfig) -> dict[str, Any]:
             ).tolist()
         results["laws"][name] = entry
         print(f"decades {name}: {entry['wall_s']:.1f} s", flush=True)
+    results["prescribed_hold"] = prescribed_input_near_the_time(config)
     return results
+
+
+def prescribed_input_near_the_time(config: FamiliesConfig) -> list[dict[str, Any]]:
+    """The prescribed-time controller on the arm with friction (exact model, ``K = 30``)
+    from ``e(0) = 1``, its measurements sampled every step with noise of standard deviation
+    ``prescribed_noise``, for each gain freeze ``hold``: the peak ``|u|`` before
+    ``T - 2 hold`` and after it (the gain multiplies the noise) and the settling time."""
+    base = pt.paper_example("ptntsmc", "exact")
+    x0 = jnp.asarray([1.0, float(base.reference(0.0).velocity)])
+    T = 2 * config.predefined_time
+    sampling = pt.SampledData(period=config.prescribed_dt, noise=config.prescribed_noise, seed=0)
+    entries = []
+    for hold in config.prescribed_holds:
+        controller = pt.prescribed_time_smc(
+            T1=config.predefined_time, T2=config.predefined_time, hold=hold
+        )
+        system = eqx.tree_at(
+            lambda loop: (loop.controller, loop.sampling),
+            base,
+            (controller, sampling),
+            is_leaf=lambda node: node is None,
+        )
+        response = pt.simulate(
+            system,
+            x0,
+            t1=config.decades_t1,
+            dt=config.prescribed_dt,
+            save_every=1,
+            tolerance=1e-3,
+            throw=False,
+        )
+        time_axis = np.asarray(response.time)
+        control = np.abs(np.asarray(response.inputs))
+        early = time_axis < T - 2 * hold
+        entries.append(
+            {
+                "hold": hold,
+                "max_gain": 3.0 / hold,
+                "peak_u_early": float(np.max(control[early])),
+                "peak_u_near_T": float(np.max(control[~early])),
+                "settling_time": float(response.metrics.settling_time),
+            }
+        )
+    return entries
 
 
 # --- part 2 --------------------------------------------------------------------------------
@@ -276,20 +338,23 @@ def _figure_decades(decades: dict[str, Any], path: Path) -> None:
     radii = np.asarray(decades["radii"])
     figure, ax = plt.subplots(figsize=(7.5, 4.5))
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
-    for colour, (name, entry) in zip(colours, decades["laws"].items(), strict=False):
+    for index, (colour, (name, entry)) in enumerate(
+        zip(colours, decades["laws"].items(), strict=False)
+    ):
         measured = np.array([np.nan if t is None else t for t in entry["measured"]])
         ax.semilogx(radii, measured, "o-", color=colour, label=f"{name} (closed loop)")
         if "closed_form_surface" in entry:
             ax.semilogx(radii, entry["closed_form_surface"], ":", color=colour, lw=1)
         diverged = np.asarray(entry["diverged"])
         if diverged.any():
-            ax.semilogx(radii[diverged], np.full(diverged.sum(), 1.12), "x", color=colour)
+            height = 1.06 + 0.025 * index  # one row of crosses per law
+            ax.semilogx(radii[diverged], np.full(diverged.sum(), height), "x", color=colour)
     ax.axhline(1.0, color="k", ls="--", lw=1, label="bound $T_1 + T_2$ (prescribed time)")
     ax.axhline(0.5, color="grey", ls=":", lw=1, label="$T_1$: closed forms (dotted)")
     ax.set_xlabel("$|e(0)|$")
     ax.set_ylabel("settling time [s]")
-    ax.set_ylim(0, 1.2)
-    ax.set_title("ideal loop (exact model, no friction, K = 0); x: diverged")
+    ax.set_ylim(0, 1.22)
+    ax.set_title("ideal loop (exact model, no friction, K = 0), Heun; x: diverged")
     ax.legend(fontsize=7, loc="upper left")
     figure.tight_layout()
     figure.savefig(path, dpi=110)
@@ -327,34 +392,137 @@ def _figure_comparison(runs: dict[str, list[dict[str, Any]]], config: FamiliesCo
 
 
 def _rankings(runs: dict[str, list[dict[str, Any]]], config: FamiliesConfig) -> dict[str, Any]:
-    """Per seed, the laws ordered by each criterion; a criterion's ranking 'holds' where the
-    order is the same for every seed."""
+    """Per criterion and seed, the laws ordered from best to worst, and which laws are best
+    (or tied best) in every seed: a ranking is reported only where it holds across seeds."""
     criteria = {
         "settling_time_median": lambda run: run["evaluation"]["settling_time_median"] or math.inf,
         "chattering_mean": lambda run: run["evaluation"]["chattering_mean"],
         "disturbance_within_bound": lambda run: (
-            -np.mean(
-                [
-                    run["disturbance"][str(a)]["within_bound_fraction"]
-                    for a in config.disturbance_amplitudes
-                ]
+            -float(
+                np.mean(
+                    [
+                        run["disturbance"][str(a)]["within_bound_fraction"]
+                        for a in config.disturbance_amplitudes
+                    ]
+                )
             )
         ),
         "worst_case_rho": lambda run: -run["worst_case"]["rho"],
     }
     out: dict[str, Any] = {}
     for criterion, key in criteria.items():
-        orders = []
+        orders, best_sets, values_by_seed = [], [], []
         for seed_index in range(len(config.seeds)):
-            values = {name: key(runs[name][seed_index]) for name in runs}
-            orders.append(sorted(values, key=values.get))  # type: ignore[arg-type]
-        first_everywhere = {orders[0][0]} if all(o[0] == orders[0][0] for o in orders) else set()
+            values = {name: float(key(runs[name][seed_index])) for name in runs}
+            ordered = sorted(values, key=lambda name: values[name])
+            orders.append(ordered)
+            best = min(values.values())
+            best_sets.append({name for name, value in values.items() if value == best})
+            values_by_seed.append(values)
+        always_best = set.intersection(*best_sets) if best_sets else set()
         out[criterion] = {
             "orders": orders,
-            "same_order_every_seed": all(o == orders[0] for o in orders),
-            "best_every_seed": sorted(first_everywhere),
+            "values": values_by_seed,
+            "same_order_every_seed": all(order == orders[0] for order in orders),
+            "best_or_tied_every_seed": sorted(always_best),
+            "worst_every_seed": sorted(
+                {o[-1] for o in orders} if len({o[-1] for o in orders}) == 1 else set()
+            ),
         }
     return out
+
+
+def _mean_sd(values: list[float]) -> str:
+    array = np.asarray([v for v in values if v is not None], dtype=float)
+    if array.size == 0:
+        return "n/a"
+    return f"{np.mean(array):.4g} ± {np.std(array):.2g}"
+
+
+def _markdown(summary: dict[str, Any], config: FamiliesConfig) -> str:
+    """The measured tables of docs/families.md."""
+    lines = []
+    decades = summary.get("decades")
+    if decades is not None:
+        radii = decades["radii"]
+        shown = [i for i, r in enumerate(radii) if round(math.log10(r)) % 2 == 0]
+        header = " | ".join(f"{radii[i]:.0e}" for i in shown)
+        lines += [
+            "**Settling time [s] against |e(0)|** (ideal loop; `—`: diverged, the law's value or"
+            " the explicit step overflowing):",
+            "",
+            f"| law | {header} |",
+            "|---|" + "---|" * len(shown),
+        ]
+        for name, entry in decades["laws"].items():
+            cells = [
+                "—" if entry["measured"][i] is None else f"{entry['measured'][i]:.3f}"
+                for i in shown
+            ]
+            lines.append(f"| {name} | {' | '.join(cells)} |")
+        lines.append("")
+        holds = decades.get("prescribed_hold", [])
+        if holds:
+            lines += [
+                "**Prescribed-time control with friction and measurement noise** (exact model,"
+                f" K = 30, e(0) = 1, noise {config.prescribed_noise:g} on the sampled state):"
+                " the input as the gain grows, for each freeze:",
+                "",
+                "| hold [s] | largest gain c1/hold | peak \\|u\\| before T − 2 hold | peak \\|u\\|"
+                " after | settling time [s] (band 1e-3) |",
+                "|---|---|---|---|---|",
+            ]
+            for h in holds:
+                lines.append(
+                    f"| {h['hold']:g} | {h['max_gain']:.0f} | {h['peak_u_early']:.4g} | "
+                    f"{h['peak_u_near_T']:.4g} | {h['settling_time']:.4f} |"
+                )
+            lines.append("")
+    runs = summary.get("runs")
+    if runs:
+        amplitudes = config.disturbance_amplitudes[-2:]
+        lines += [
+            f"**Fair comparison** (mean ± standard deviation over the {len(config.seeds)} seeds;"
+            f" {config.evaluation_states} held-out states, the same for every law and seed):",
+            "",
+            r"| law | median settling [s] | max settling [s] | chattering | peak \|u\| | "
+            + " | ".join(f"within bound at {a:g} rad/s²" for a in amplitudes)
+            + " | worst-case ρ |",
+            "|---|---|---|---|---|" + "---|" * len(amplitudes) + "---|",
+        ]
+        for name, entries in runs.items():
+            cells = [
+                _mean_sd([e["evaluation"]["settling_time_median"] for e in entries]),
+                _mean_sd([e["evaluation"]["settling_time_max"] for e in entries]),
+                _mean_sd([e["evaluation"]["chattering_mean"] for e in entries]),
+                _mean_sd([e["evaluation"]["peak_u_max"] for e in entries]),
+                *[
+                    _mean_sd([e["disturbance"][str(a)]["within_bound_fraction"] for e in entries])
+                    for a in amplitudes
+                ],
+                _mean_sd([e["worst_case"]["rho"] for e in entries]),
+            ]
+            lines.append(f"| {name} | {' | '.join(cells)} |")
+        lines += ["", "**Rankings that hold in every seed:**", ""]
+        for criterion, ranking in summary["rankings"].items():
+            best = ", ".join(ranking["best_or_tied_every_seed"]) or "none"
+            order = " < ".join(ranking["orders"][0]) if ranking["same_order_every_seed"] else None
+            text = f"- `{criterion}`: best (or tied best) in every seed: {best}"
+            text += f"; the whole order holds: {order}" if order else "; no full order holds"
+            worst = ", ".join(ranking["worst_every_seed"])
+            text += f"; worst in every seed: {worst}." if worst else "."
+            lines.append(text)
+    return "\n".join(lines) + "\n"
+
+
+def _write_docs(text: str) -> None:
+    page = ROOT / "docs" / "families.md"
+    marker = "<!-- families-results -->"
+    content = page.read_text()
+    start = content.index(marker)
+    end = content.find(marker, start + len(marker))
+    tail = content[end + len(marker) :] if end != -1 else "\n"
+    page.write_text(content[:start] + marker + "\n" + text + marker + tail)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -411,6 +579,7 @@ def main(argv: list[str] | None = None) -> int:
             for name, r in complete.items()
         }
     (figures / "families.json").write_text(json.dumps(summary, indent=1))
+    _write_docs(_markdown(summary, config))
     print(f"written {figures / 'families.json'}")
     return 0
 
