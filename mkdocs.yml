@@ -53,6 +53,7 @@ nav:
   - Numerics of a discontinuous controller: numerics.md
   - Worst-case search: worst_case.md
   - Gain tuning: tuning.md
+  - Predefined-time laws compared: families.md
   - Manipulators: manipulators.md
   - Benchmarks: benchmarks.md
   - API:

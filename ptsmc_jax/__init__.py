@@ -79,11 +79,14 @@ if TYPE_CHECKING:
     from ._physics._controller import (
         AbstractController as AbstractController,
         ControlOutput as ControlOutput,
+        PrescribedTimeController as PrescribedTimeController,
         SlidingModeController as SlidingModeController,
         TerminalSlidingModeController as TerminalSlidingModeController,
         finite_time_smc as finite_time_smc,
         fixed_time_smc as fixed_time_smc,
         linear_smc as linear_smc,
+        prescribed_gain as prescribed_gain,
+        prescribed_time_smc as prescribed_time_smc,
         ptntsmc as ptntsmc,
     )
     from ._physics._disturbance import (
@@ -113,6 +116,16 @@ if TYPE_CHECKING:
     )
     from ._physics._implementation import Actuator as Actuator, SampledData as SampledData
     from ._physics._implicit import implicit_reaching_term as implicit_reaching_term
+    from ._physics._laws import (
+        AbstractPredefinedTimeLaw as AbstractPredefinedTimeLaw,
+        AldanaLopezLaw as AldanaLopezLaw,
+        ArctanLaw as ArctanLaw,
+        ExponentialLaw as ExponentialLaw,
+        FixedTimeLaw as FixedTimeLaw,
+        GammaLaw as GammaLaw,
+        LawSlope as LawSlope,
+        RationalLaw as RationalLaw,
+    )
     from ._physics._manipulator import (
         AbstractManipulator as AbstractManipulator,
         LumpedTwoLinkArm as LumpedTwoLinkArm,
@@ -135,6 +148,7 @@ if TYPE_CHECKING:
         AbstractReachingLaw as AbstractReachingLaw,
         ConstantRateReachingLaw as ConstantRateReachingLaw,
         FixedTimeReachingLaw as FixedTimeReachingLaw,
+        LawReachingLaw as LawReachingLaw,
         PredefinedTimeReachingLaw as PredefinedTimeReachingLaw,
     )
     from ._physics._reference import (
@@ -146,6 +160,7 @@ if TYPE_CHECKING:
     from ._physics._surface import (
         AbstractSurface as AbstractSurface,
         FixedTimeSurface as FixedTimeSurface,
+        LawSurface as LawSurface,
         LinearSurface as LinearSurface,
         PredefinedTimeSurface as PredefinedTimeSurface,
         SurfaceRate as SurfaceRate,

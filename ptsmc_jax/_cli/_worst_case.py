@@ -17,6 +17,7 @@ from ._scenario import (
     build_system,
     check_scenario_arguments,
     check_x0,
+    law_options,
     parse_x0_ranges,
 )
 
@@ -170,6 +171,7 @@ def run(args: argparse.Namespace) -> int:
         **{key: getattr(args, key) for key in _REPLAYED},
         # Recorded only where not the default, so that older records still compare.
         **{key: getattr(args, key) for key, default in _NUMERICS if getattr(args, key) != default},
+        **law_options(args),
     }
     out = Path(args.out)
     results = {}
@@ -301,7 +303,7 @@ def replay(path: str | Path):
             "rebuild the loop from)"
         )
     args = argparse.Namespace(
-        **{key: command.get(key) for key in _REPLAYED},
+        **{key: command.get(key) for key in (*_REPLAYED, "surface_law", "reaching_law")},
         **{key: command.get(key, default) for key, default in _NUMERICS},
     )
     system = build_system(args, args.controller, args.approximator)

@@ -210,10 +210,12 @@ class ClosedLoop(eqx.Module):
         # One forward-and-reverse pass gives fhat and dfhat/dtheta for the adaptive law.
         fhat, gradient = eqx.filter_value_and_grad(lambda a: a(delta))(approximator)
         gain = self.nominal_plant.input_gain(measured)
+        keywords: dict[str, Any] = {}
         if self.discretisation == "implicit" and step is not None:
-            output = self.controller(e, edot, reference.acceleration, fhat, gain, step=step)
-        else:
-            output = self.controller(e, edot, reference.acceleration, fhat, gain)
+            keywords["step"] = step
+        if self.controller.time_varying:
+            keywords["t"] = t
+        output = self.controller(e, edot, reference.acceleration, fhat, gain, **keywords)
         rates = eqx.filter(self.adaptation.from_gradient(gradient, output.sliding), eqx.is_array)
         if self.anti_windup == "freeze":
             saturated = jnp.abs(output.control) > self.actuator.limit

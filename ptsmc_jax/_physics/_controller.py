@@ -1,7 +1,7 @@
 """Controllers: compositions of a sliding surface, a saturation and a reaching law, (24)."""
 
 import abc
-from typing import NamedTuple
+from typing import ClassVar, NamedTuple
 
 import equinox as eqx
 import jax
@@ -14,14 +14,22 @@ from .._core._validation import check_instance, check_interval, check_positive, 
 from ._constraints import Declarations, ParameterInfo, parameter
 from ._functions import AbstractSwitching, HardSign, abs_power, signed_power
 from ._implicit import implicit_reaching_term
+from ._laws import LAW_HINT, AbstractPredefinedTimeLaw
 from ._reaching import (
     SWITCHING_HINT,
     AbstractReachingLaw,
     ConstantRateReachingLaw,
     FixedTimeReachingLaw,
+    LawReachingLaw,
     PredefinedTimeReachingLaw,
 )
-from ._surface import AbstractSurface, FixedTimeSurface, LinearSurface, PredefinedTimeSurface
+from ._surface import (
+    AbstractSurface,
+    FixedTimeSurface,
+    LawSurface,
+    LinearSurface,
+    PredefinedTimeSurface,
+)
 
 
 def _switching(switching: AbstractSwitching | None) -> AbstractSwitching:
@@ -51,6 +59,11 @@ class AbstractController(eqx.Module):
     """
 
     reaching_law: eqx.AbstractVar[AbstractReachingLaw]
+
+    #: Whether the control depends on time: then the closed loop calls it with ``t=t`` as a
+    #: keyword after the other arguments (`PrescribedTimeController`); the others are called
+    #: without it.
+    time_varying: ClassVar[bool] = False
 
     def check_scalar_gains(self) -> None:
         """Raise ``ValueError`` unless every gain (inexact-array leaf) is a scalar.
@@ -199,6 +212,8 @@ def ptntsmc(
     K: ArrayLike = 30.0,
     h: ArrayLike = 50.0,
     switching: AbstractSwitching | None = None,
+    surface_law: AbstractPredefinedTimeLaw | None = None,
+    reaching_law: AbstractPredefinedTimeLaw | None = None,
 ) -> SlidingModeController:
     """The predefined-time non-singular terminal SMC, surface (7), control (24)-(25), sat (10).
 
@@ -226,21 +241,68 @@ def ptntsmc(
         switching: The switching function in ``K sign(s)``: ``None`` gives
             [HardSign][ptsmc_jax.HardSign]; [SmoothSign][ptsmc_jax.SmoothSign] for
             gradient-based tuning.
+        surface_law: The predefined-time law of the surface (7), e.g.
+            [ExponentialLaw][ptsmc_jax.ExponentialLaw]: a
+            [LawSurface][ptsmc_jax.LawSurface] whose parameters are named ``T1``, ``q1``,
+            ... ``None`` (the default): Lemma 1's law from ``T1``, ``eta1``, ``alpha``,
+            ``beta`` (which a law replaces: they must then be left at their defaults).
+        reaching_law: The predefined-time law of the reaching law (25): a
+            [LawReachingLaw][ptsmc_jax.LawReachingLaw] with ``K``, whose parameters are named
+            ``T2``, ``q2``, ... ``None``: Lemma 1's law from ``T2``, ``eta2``, ``alpha``,
+            ``beta``. The predefined bound is the sum of the two laws' predefined times.
 
     Returns:
         A [SlidingModeController][ptsmc_jax.SlidingModeController] with a
-            [PredefinedTimeSurface][ptsmc_jax.PredefinedTimeSurface] and a
-            [PredefinedTimeReachingLaw][ptsmc_jax.PredefinedTimeReachingLaw], its gains as
-            array leaves (vmappable, differentiable).
+            [PredefinedTimeSurface][ptsmc_jax.PredefinedTimeSurface] (or a
+            [LawSurface][ptsmc_jax.LawSurface]) and a
+            [PredefinedTimeReachingLaw][ptsmc_jax.PredefinedTimeReachingLaw] (or a
+            [LawReachingLaw][ptsmc_jax.LawReachingLaw]), its gains as array leaves
+            (vmappable, differentiable).
+
+    Raises:
+        ValueError: For a law together with a value of a parameter that it replaces.
     """
     switching = _switching(switching)
-    return SlidingModeController(
-        surface=PredefinedTimeSurface(T1=T1, eta1=eta1, alpha=alpha, beta=beta),
-        reaching_law=PredefinedTimeReachingLaw(
-            T2=T2, eta2=eta2, alpha=alpha, beta=beta, K=K, switching=switching
-        ),
-        saturation_bound=h,
+    given = {"T1": T1, "eta1": eta1, "T2": T2, "eta2": eta2, "alpha": alpha, "beta": beta}
+    replaced = {
+        "surface_law": ("T1", "eta1") + (("alpha", "beta") if reaching_law is not None else ()),
+        "reaching_law": ("T2", "eta2") + (("alpha", "beta") if surface_law is not None else ()),
+    }
+    for option, law in (("surface_law", surface_law), ("reaching_law", reaching_law)):
+        if law is None:
+            continue
+        check_instance(option, law, AbstractPredefinedTimeLaw, hint=LAW_HINT)
+        for name in replaced[option]:
+            if not _is_default(given[name], _PTNTSMC_DEFAULTS[name]):
+                raise ValueError(
+                    f"{name} = {given[name]!r} is not allowed with {option}: the law replaces "
+                    f"it; give the law its parameters (e.g. {type(law).__name__}("
+                    "predefined_time=...))"
+                )
+    surface = (
+        PredefinedTimeSurface(T1=T1, eta1=eta1, alpha=alpha, beta=beta)
+        if surface_law is None
+        else LawSurface(law=surface_law)
     )
+    reaching = (
+        PredefinedTimeReachingLaw(
+            T2=T2, eta2=eta2, alpha=alpha, beta=beta, K=K, switching=switching
+        )
+        if reaching_law is None
+        else LawReachingLaw(law=reaching_law, K=K, switching=switching)
+    )
+    return SlidingModeController(surface=surface, reaching_law=reaching, saturation_bound=h)
+
+
+_PTNTSMC_DEFAULTS = {"T1": 0.5, "T2": 0.5, "eta1": 0.2, "eta2": 0.2, "alpha": 1.0, "beta": 1.0}
+
+
+def _is_default(value: ArrayLike, default: float) -> bool:
+    """Whether a factory argument is its default (a traced value counts as given)."""
+    if isinstance(value, Tracer):
+        return False
+    array = np.asarray(value)
+    return array.shape == () and float(array) == default
 
 
 def fixed_time_smc(
@@ -451,5 +513,162 @@ def finite_time_smc(
         beta=beta,
         p=p,
         q=q,
+        reaching_law=ConstantRateReachingLaw(rate=rate, K=K, switching=switching),
+    )
+
+
+def prescribed_gain(
+    t: ArrayLike, T: ArrayLike, c: ArrayLike, hold: ArrayLike
+) -> tuple[Array, Array]:
+    """The time-varying gain ``mu(t) = c / (T - t)`` of prescribed-time control (Song et al.
+    2017) and its derivative ``c / (T - t)^2``, frozen from ``t_s = T - hold`` on: ``(c/hold,
+    0)`` for ``t >= t_s`` (the switch to the frozen-time system of Shakouri).
+
+    ``z' = -mu(t) z`` gives ``z(t) = z0 (1 - t/T)^c`` up to ``t_s``: ``|z(t_s)| = |z0|
+    (hold/T)^c``, and exponential decay at the rate ``c/hold`` after it, with a bounded gain.
+    Without the freeze (``hold -> 0``) every ``z0`` reaches 0 exactly at ``T`` and the gain
+    grows without bound as ``t -> T``.
+    """
+    t, T, c, hold = (jnp.asarray(x) for x in (t, T, c, hold))
+    frozen = t >= T - hold
+    remaining = jnp.where(frozen, hold, T - jnp.where(frozen, 0.0, t))
+    gain = c / remaining
+    return gain, jnp.where(frozen, jnp.zeros_like(gain), gain / remaining)
+
+
+_PRESCRIBED_TIMES = "T1 and T2 are the prescribed times the user chooses (e = 0 at T1 + T2)"
+
+
+class PrescribedTimeController(AbstractController):
+    """Prescribed-time sliding-mode control with time-varying gains (Song et al. 2017):
+
+        s = e' + mu1(t) e,                          mu1(t) = c1 / (T1 + T2 - t)
+        u = (1/g) [ xd'' - fhat - mu1 e' - mu1' e - mu2(t) s - r(s) ],   mu2(t) = c2 / (T2 - t)
+
+    With ``fhat = f`` and no disturbance, ``s' = -mu2(t) s - r(s)``: ``s = 0`` by ``T2``
+    whatever ``s(0)``; on ``s = 0``, ``e' = -mu1(t) e`` and ``e(t) = e(T2) ((T - t)/(T - T2))^c1``
+    reaches 0 *exactly* at the prescribed time ``T = T1 + T2``, from every initial state.
+    The price is the gain: ``mu1`` and ``mu2`` grow without bound as ``t`` approaches their
+    times, and so does the input wherever ``e`` or ``s`` is not exactly on its ideal
+    trajectory (a disturbance, a discretisation error). Each gain is therefore frozen at its
+    value ``c/hold`` from ``hold`` seconds before its time on (`prescribed_gain`): the switch
+    to the frozen-time system of A. Shakouri, "On the prescribed-time attractivity and
+    frozen-time eigenvalues of linear time-varying systems" (arXiv:2112.12120), which shows
+    that the frozen system near the convergence time is exponentially stable. With the freeze
+    ``e`` is at ``|e(T2)| (hold/T1)^c1`` at ``T - hold`` and decays exponentially after it.
+    ``c1 >= 2`` keeps ``mu1' e ~ (T - t)^(c1 - 2)`` bounded on the ideal trajectory.
+
+    References: Y. Song, Y. Wang, J. Holloway, M. Krstic, "Time-varying feedback for
+    regulation of normal-form nonlinear systems in prescribed finite time", Automatica 83
+    (2017) 243-251.
+
+    The controller's call takes the time ``t`` (`AbstractController.time_varying`).
+    """
+
+    time_varying: ClassVar[bool] = True
+
+    T1: Array = parameter(converter=real_array("T1"), default=0.5, fixed=_PRESCRIBED_TIMES, rank=-4)
+    T2: Array = parameter(converter=real_array("T2"), default=0.5, fixed=_PRESCRIBED_TIMES, rank=-4)
+    c1: Array = parameter(converter=real_array("c1"), default=3.0, rank=-3)
+    c2: Array = parameter(converter=real_array("c2"), default=2.0, rank=-3)
+    hold: Array = parameter(converter=real_array("hold"), default=0.01, tuned_by_default=False)
+    reaching_law: AbstractReachingLaw = eqx.field(default_factory=ConstantRateReachingLaw)
+
+    def __check_init__(self):
+        check_positive("T1", self.T1)
+        check_positive("T2", self.T2)
+        check_positive("c1", self.c1)
+        check_positive("c2", self.c2)
+        check_positive("hold", self.hold)
+        check_instance(
+            "reaching_law",
+            self.reaching_law,
+            AbstractReachingLaw,
+            hint="e.g. ConstantRateReachingLaw()",
+        )
+        if not isinstance(self.hold, Tracer) and not isinstance(self.T2, Tracer):
+            check_interval("hold", self.hold, upper=float(np.min(np.asarray(self.T2))))
+
+    @property
+    def predefined_bound(self) -> float | None:
+        """``T1 + T2``: the prescribed time at which ``e`` reaches 0 (ideal, without the
+        freeze)."""
+        return float(self.T1) + float(self.T2)
+
+    def sliding_variable(self, e: ArrayLike, edot: ArrayLike, t: ArrayLike) -> Array:
+        """``s = e' + mu1(t) e``."""
+        mu1, _ = prescribed_gain(t, self.T1 + self.T2, self.c1, self.hold)
+        return jnp.asarray(edot) + mu1 * jnp.asarray(e)
+
+    def __call__(
+        self,
+        e: ArrayLike,
+        edot: ArrayLike,
+        reference_acceleration: ArrayLike,
+        fhat: ArrayLike,
+        input_gain: ArrayLike,
+        step: ArrayLike | None = None,
+        t: ArrayLike = 0.0,
+    ) -> ControlOutput:
+        """``(u, s)`` of the prescribed-time control at time ``t``; with a ``step`` ``h``,
+        the reaching law ``r(s)`` becomes its backward-Euler term ``r_h(s)`` (the
+        time-varying ``mu2 s`` stays explicit)."""
+        e, edot = jnp.asarray(e), jnp.asarray(edot)
+        mu1, mu1_rate = prescribed_gain(t, self.T1 + self.T2, self.c1, self.hold)
+        mu2, _ = prescribed_gain(t, self.T2, self.c2, self.hold)
+        s = edot + mu1 * e
+        acceleration = (
+            jnp.asarray(reference_acceleration)
+            - jnp.asarray(fhat)
+            - mu1 * edot
+            - mu1_rate * e
+            - mu2 * s
+            - (
+                self.reaching_law(s)
+                if step is None
+                else implicit_reaching_term(self.reaching_law, s, step)
+            )
+        )
+        return ControlOutput(control=acceleration / jnp.asarray(input_gain), sliding=s)
+
+
+def prescribed_time_smc(
+    *,
+    T1: ArrayLike = 0.5,
+    T2: ArrayLike = 0.5,
+    c1: ArrayLike = 3.0,
+    c2: ArrayLike = 2.0,
+    hold: ArrayLike = 0.01,
+    rate: ArrayLike = 10.0,
+    K: ArrayLike = 30.0,
+    switching: AbstractSwitching | None = None,
+) -> PrescribedTimeController:
+    """Prescribed-time SMC with time-varying gains (Song et al. 2017), frozen ``hold`` seconds
+    before their times (`PrescribedTimeController`): ``e = 0`` exactly at ``T1 + T2`` in the
+    ideal loop, from every initial state, at the price of a gain that grows as ``t`` nears it.
+
+    Args:
+        T1: The surface's share of the prescribed time ``T1 + T2`` [s].
+        T2: The reaching phase's prescribed time [s].
+        c1: Exponent ``> 0`` of the surface's decay ``(1 - t/T)^c1`` (``>= 2``: bounded
+            ideal input).
+        c2: Exponent ``> 0`` of the reaching phase's decay.
+        hold: How long before each prescribed time its gain is frozen [s], ``< T2``.
+        rate: The constant rate of the reaching law ``rate s + K sign(s)``.
+        K: The switching gain ``>= 0``; must exceed the bound on approximation error plus
+            disturbance.
+        switching: The switching function in ``K sign(s)``: ``None`` gives
+            [HardSign][ptsmc_jax.HardSign].
+
+    Returns:
+        A [PrescribedTimeController][ptsmc_jax.PrescribedTimeController].
+    """
+    switching = _switching(switching)
+    return PrescribedTimeController(
+        T1=T1,
+        T2=T2,
+        c1=c1,
+        c2=c2,
+        hold=hold,
         reaching_law=ConstantRateReachingLaw(rate=rate, K=K, switching=switching),
     )

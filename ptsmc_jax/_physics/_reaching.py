@@ -14,8 +14,9 @@ from .._core._validation import (
     check_positive,
     real_array,
 )
-from ._constraints import ABOVE_ONE, PREDEFINED_TIMES, UNIT_INTERVAL, parameter
+from ._constraints import ABOVE_ONE, PREDEFINED_TIMES, UNIT_INTERVAL, Declarations, parameter
 from ._functions import AbstractSwitching, HardSign, signed_power, switching_exponent
+from ._laws import LAW_HINT, AbstractPredefinedTimeLaw, ArctanLaw, law_declarations
 from ._predefined_time import predefined_time_flow, predefined_time_law
 
 SWITCHING_HINT = "e.g. HardSign() or SmoothSign(epsilon=0.01)"
@@ -98,6 +99,53 @@ class PredefinedTimeReachingLaw(AbstractReachingLaw):
     def predefined_time(self) -> Array:
         """``T2``: ``s' = -r(s)`` brings ``s`` to 0 before it (Lemma 1)."""
         return self.T2
+
+    @property
+    def law(self) -> ArctanLaw:
+        """The law of (25) as an [ArctanLaw][ptsmc_jax.ArctanLaw] (the same numbers)."""
+        return ArctanLaw(predefined_time=self.T2, eta=self.eta2, alpha=self.alpha, beta=self.beta)
+
+
+class LawReachingLaw(AbstractReachingLaw):
+    """``r(s) = Phi(|s|) sign(s) + K sign(s)``: (25) with any predefined-time law ``Phi`` in
+    place of Lemma 1's.
+
+    With an exact model, ``s`` reaches 0 before the law's predefined time; ``K`` must exceed
+    the bound on approximation error plus disturbance (39)-(40). The law's parameters are this
+    reaching law's, named with the suffix 2 (``T2`` for its predefined time, ``q2``, ...).
+
+    Attributes:
+        law: The predefined-time law, e.g. ``RationalLaw(predefined_time=0.5, q=0.5)``.
+        K: The switching gain ``>= 0``.
+        switching: The switching function in ``K sign(s)``.
+    """
+
+    law: AbstractPredefinedTimeLaw
+    K: Array = parameter(converter=real_array("K"), default=30.0, switching_gain=True, rank=-1)
+    switching: AbstractSwitching = eqx.field(default_factory=HardSign)
+
+    def __check_init__(self):
+        check_instance("law", self.law, AbstractPredefinedTimeLaw, hint=LAW_HINT)
+        self.law.check()  # again here: with_parameters re-checks the host, not the law
+        check_nonnegative("K", self.K)
+
+    def parameter_declarations(self) -> Declarations:
+        """The law's parameters, named ``T2`` (its predefined time) and ``<name>2``."""
+        return law_declarations(self.law, lambda reaching: reaching.law, suffix="2", rank=-4)
+
+    def continuous(self, s: ArrayLike) -> Array:
+        """``Phi(|s|) sign(s)``."""
+        return self.law(s)
+
+    @property
+    def switching_gain(self) -> Array:
+        """``K``, as in (25)."""
+        return self.K
+
+    @property
+    def predefined_time(self) -> Array:
+        """The law's predefined time: ``s' = -r(s)`` brings ``s`` to 0 before it."""
+        return self.law.predefined_time
 
 
 class FixedTimeReachingLaw(AbstractReachingLaw):
