@@ -1,6 +1,7 @@
 """Descent with an optax transformation: the gradient tuner of `tune` as a search method."""
 
 import dataclasses
+import functools
 from typing import Any, NamedTuple
 
 import jax
@@ -16,6 +17,16 @@ class DescentState(NamedTuple):
     u: Any  # the current point (a JAX array)
     opt: Any  # the optimiser's state
     step: int  # steps taken
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def _update(transformation: optax.GradientTransformation, gradient, opt, u):
+    """One step of ``transformation`` at ``u``, compiled once per transformation and shape:
+    run eagerly, ``optax.apply_if_finite``'s ``lax.cond`` was compiled anew at every step
+    (its branches are new functions each time)."""
+    with jax.numpy_dtype_promotion("standard"):
+        updates, opt = transformation.update(gradient, opt, u)
+        return jnp.asarray(optax.apply_updates(u, updates)), opt
 
 
 @dataclasses.dataclass
@@ -39,14 +50,21 @@ class Descent(AbstractSearch):
     unit_cube: bool = False
     needs_gradient: bool = True
     name: str = "descent"
+    _transformation: optax.GradientTransformation | None = dataclasses.field(
+        default=None, init=False, repr=False, compare=False
+    )
 
     def __post_init__(self):
         check_integer("steps", self.steps, lower=0)
 
     def transformation(self) -> optax.GradientTransformation:
-        """The optimiser behind the finite-value guard."""
-        optimizer = optax.adam(0.05) if self.optimizer is None else self.optimizer
-        return optax.apply_if_finite(optimizer, max_consecutive_errors=2**31 - 1)
+        """The optimiser behind the finite-value guard (one object per search, so that its
+        compiled update is reused from step to step)."""
+        if self._transformation is None:
+            optimizer = optax.adam(0.05) if self.optimizer is None else self.optimizer
+            guarded = optax.apply_if_finite(optimizer, max_consecutive_errors=2**31 - 1)
+            self._transformation = guarded
+        return self._transformation
 
     def init(self, seed: int, dims: int) -> DescentState:
         """The initial point and the optimiser's state."""
@@ -70,9 +88,7 @@ class Descent(AbstractSearch):
         """One update of the optimiser with the gradient of the loss (``-gradients``)."""
         assert gradients is not None
         gradient = jnp.asarray(-np.asarray(gradients)[0])
-        with jax.numpy_dtype_promotion("standard"):
-            updates, opt = self.transformation().update(gradient, state.opt, state.u)
-            u = jnp.asarray(optax.apply_updates(state.u, updates))
+        u, opt = _update(self.transformation(), gradient, state.opt, state.u)
         if self.unit_cube:
             u = jnp.clip(u, 0.0, 1.0)
         return DescentState(u, opt, state.step + 1)
