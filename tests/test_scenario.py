@@ -295,8 +295,11 @@ def test_a_varied_sample_period_is_recorded_as_it_ran(system):
         response = pj.simulate(
             scenario, result.initial_states[i], t1=T1, dt=DT, save_every=None, throw=False
         )
-        # (batched and single rollouts agree to rounding, as for the other leaves)
-        assert result.settling_time[i] == float(response.metrics.settling_time)
+        # (batched and single rollouts agree to rounding, as for the other leaves; the located
+        # settling time is arithmetic on the samples, a few ulp apart under vmap)
+        np.testing.assert_allclose(
+            result.settling_time[i], float(response.metrics.settling_time), rtol=1e-14
+        )
         np.testing.assert_allclose(result.ise[i], float(response.metrics.ise), rtol=1e-10)
         np.testing.assert_allclose(
             result.chattering[i], float(response.metrics.chattering), rtol=1e-10
