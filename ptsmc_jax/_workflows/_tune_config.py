@@ -41,6 +41,14 @@ class LossTerms(NamedTuple):
     chattering: Array
     late_settling: Array
     hidden_chattering: Array
+    peak_control: Array | None = None
+
+
+def budget_penalty(value: ArrayLike, budget: float) -> Array:
+    """The penalty of a budget ``value <= budget``: ``max(value / budget - 1, 0)^2``, zero
+    inside the budget, continuously differentiable, and growing with the relative excess."""
+    excess = jnp.asarray(value) / budget - 1.0
+    return jnp.square(jnp.maximum(excess, 0.0))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -62,6 +70,13 @@ class TuningLoss:
     settling time itself is piecewise constant in the gains, so it has no useful gradient;
     ``P`` does. Defaults: weights that make each term count at the paper's gains (measured in
     docs/tuning.md); ``target_time = 0.2`` s, the settling the paper reports for PT-NTSMC.
+
+    Budgets are constraints, not weights: ``peak_control_budget`` caps each trajectory's
+    ``max_k |u_k|`` and ``chattering_budget`` its chattering ``C_b (+ H_b)``, the same
+    quantity the ``chattering`` weight multiplies; each adds
+    ``budget_weight * max(value / budget - 1, 0)^2`` (`budget_penalty`) to ``J_b``, zero
+    inside the budget. ``None`` (the default): no budget, and the loss, its rollout and its
+    record (`TuneConfig.to_dict`) are those of a loss without these fields.
     """
 
     itae: float = 1.0
@@ -72,6 +87,9 @@ class TuningLoss:
     tolerance: float = 1e-2
     sharpness: float = 10.0
     hidden_chattering: bool = True
+    peak_control_budget: float | None = None
+    chattering_budget: float | None = None
+    budget_weight: float = 1e3
 
     def __post_init__(self):
         for name in ("itae", "effort", "chattering", "settling", "target_time"):
@@ -86,6 +104,21 @@ class TuningLoss:
             )
         check_positive("tolerance", self.tolerance)
         check_positive("sharpness", self.sharpness)
+        for name in ("peak_control_budget", "chattering_budget"):
+            if getattr(self, name) is not None:
+                check_real(name, getattr(self, name))
+                check_positive(name, getattr(self, name))
+        check_real("budget_weight", self.budget_weight)
+        check_positive("budget_weight", self.budget_weight)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The loss as JSON-friendly data: the budget fields only where they differ from
+        their defaults (so a loss without budgets records what it always did)."""
+        data = dataclasses.asdict(self)
+        for name in _BUDGET_FIELDS:
+            if data[name] == _BUDGET_DEFAULTS[name]:
+                del data[name]
+        return data
 
     def late_settling_rate(self, t: ArrayLike, e: ArrayLike) -> Array:
         """The integrand of ``P`` at time ``t`` for the tracking error ``e``."""
@@ -99,12 +132,44 @@ class TuningLoss:
         chattering = terms.chattering
         if self.hidden_chattering:
             chattering = chattering + terms.hidden_chattering
-        return (
+        loss = (
             self.itae * terms.itae
             + self.effort * terms.effort
             + self.chattering * chattering
             + self.settling * terms.late_settling
         )
+        if not self.has_budgets:  # the default: the arithmetic of a loss without budgets
+            return loss
+        return loss + self.budget_weight * self.budget_penalties(terms)
+
+    def budget_penalties(self, terms: LossTerms) -> Array:
+        """The sum of the budgets' `budget_penalty` terms (without ``budget_weight``)."""
+        chattering = terms.chattering
+        if self.hidden_chattering:
+            chattering = chattering + terms.hidden_chattering
+        penalty = jnp.zeros_like(chattering)
+        if self.peak_control_budget is not None:
+            if terms.peak_control is None:
+                raise ValueError(
+                    "peak_control_budget needs the terms' peak_control: roll the loss out with "
+                    "this TuningLoss (evaluate_gains, tune), which records it"
+                )
+            penalty = penalty + budget_penalty(terms.peak_control, self.peak_control_budget)
+        if self.chattering_budget is not None:
+            penalty = penalty + budget_penalty(chattering, self.chattering_budget)
+        return penalty
+
+    @property
+    def has_budgets(self) -> bool:
+        """Whether a budget is set (``peak_control_budget`` or ``chattering_budget``)."""
+        return self.peak_control_budget is not None or self.chattering_budget is not None
+
+
+#: The budget fields of `TuningLoss` and their defaults (left out of its record when unset).
+_BUDGET_FIELDS = ("peak_control_budget", "chattering_budget", "budget_weight")
+_BUDGET_DEFAULTS = {
+    f.name: f.default for f in dataclasses.fields(TuningLoss) if f.name in _BUDGET_FIELDS
+}
 
 
 def check_box_size(name: str, corner: Sequence[float], state_names: Sequence[str]) -> None:
@@ -376,7 +441,9 @@ class TuneConfig:
 
     def to_dict(self) -> dict[str, Any]:
         """The configuration as JSON-friendly data (`from_dict` inverts it)."""
-        return dataclasses.asdict(self)
+        data = dataclasses.asdict(self)
+        data["loss"] = self.loss.to_dict()
+        return data
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> "TuneConfig":

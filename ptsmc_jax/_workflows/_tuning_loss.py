@@ -79,6 +79,11 @@ class TrajectoryEvaluation(eqx.Module):
             "chattering": float(np.mean(np.asarray(self.terms.chattering))),
             "hidden_chattering": float(np.mean(np.asarray(self.terms.hidden_chattering))),
             "late_settling": float(np.mean(np.asarray(self.terms.late_settling))),
+            **(
+                {}
+                if self.terms.peak_control is None
+                else {"peak_control_max": float(np.max(np.asarray(self.terms.peak_control)))}
+            ),
             "diverged": int(np.sum(np.asarray(self.diverged))),
             "states": int(settling.size),
         }
@@ -125,13 +130,21 @@ def _trajectory(
             (u - previous) / dt,
         )
 
+    # With a peak budget a seventh component holds the running max_k |u_k| (its derivative
+    # (max(|u|, m) - m)/dt steps it to max(|u|, m)); without one the rollout is unchanged.
+    peak = loss.peak_control_budget is not None
+
     def vector_field(t, y, args):
         derivative, observation = system.evaluate(t, y[0], dt)
-        return derivative, integrands(t, y[0], observation, y[1][5])
+        rates = integrands(t, y[0], observation, y[1][5])
+        if peak:
+            running = y[1][6]
+            rates = (*rates, (jnp.maximum(jnp.abs(observation.control), running) - running) / dt)
+        return derivative, rates
 
     observe = (lambda t, y: system.observe(t, y[0], dt)) if with_metrics else _zero_observation
     state0 = system.initial_state(x0)
-    y0 = (state0, tuple(jnp.zeros((), x0.dtype) for _ in range(6)))
+    y0 = (state0, tuple(jnp.zeros((), x0.dtype) for _ in range(7 if peak else 6)))
     rollout = integrate(
         vector_field,
         observe,
@@ -150,9 +163,8 @@ def _trajectory(
     sums = jnp.stack(sums)
     zero = jnp.zeros((), x0.dtype)
     first = jnp.stack(integrands(zero, state0, system.observe(zero, state0, dt), zero))
-    last = jnp.stack(
-        integrands(zero + t1, final_state, system.observe(zero + t1, final_state, dt), sums[5])
-    )
+    last_observation = system.observe(zero + t1, final_state, dt)
+    last = jnp.stack(integrands(zero + t1, final_state, last_observation, sums[5]))
     trapezoid = sums[:5] + 0.5 * dt * (last[:5] - first[:5])
     # The last sample's jump |u_N - u_(N-1)| has no step after it; add it in full.
     chattering = sums[2] + dt * last[2]
@@ -162,6 +174,8 @@ def _trajectory(
         chattering=chattering,
         late_settling=trapezoid[3],
         hidden_chattering=trapezoid[4],
+        # the running max over samples 0..N-1, and the last sample N
+        peak_control=jnp.maximum(sums[6], jnp.abs(last_observation.control)) if peak else None,
     )
     return terms, rollout.metrics, rollout.metrics.diverged
 
