@@ -249,9 +249,10 @@ ROLLOUT_Z0 = np.concatenate([np.logspace(-3, 1, 5), -np.logspace(-3, 1, 5)])
 ROLLOUT_LAWS = [law for law in LAWS[0:10:2]]
 
 
-@pytest.fixture(scope="module")
-def rollout_settling_times():
-    """Heun rollouts of ``z' = -Phi(z)`` from every ``z0``, one compiled call per law."""
+def _rollout_settling_times(dt: float):
+    """Heun rollouts of ``z' = -Phi(z)`` from every ``z0`` with step ``dt``, one compiled call
+    per law: the located settling times (`Metrics.settling_time`, within the step) and the
+    result codes."""
     measured = []
     for law in ROLLOUT_LAWS:
 
@@ -262,7 +263,7 @@ def rollout_settling_times():
                 z0,
                 t0=0.0,
                 t1=float(law.predefined_time) * 1.05,
-                dt=DT,
+                dt=dt,
                 solver=diffrax.Heun(),
                 tolerance=TOLERANCE,
                 save_every=None,
@@ -273,16 +274,49 @@ def rollout_settling_times():
     return measured
 
 
-def test_rollouts_settle_at_the_closed_form_time_within_two_steps(rollout_settling_times):
+@pytest.fixture(scope="module")
+def rollout_settling_times():
+    return _rollout_settling_times(DT)
+
+
+@pytest.fixture(scope="module")
+def rollout_settling_times_half_step():
+    return _rollout_settling_times(DT / 2)
+
+
+def _arrival_errors(law, measured):
     # The rollout's settling time is when |z| enters the band TOLERANCE: T(z0) - T(TOLERANCE)
-    # (the flow is autonomous). Heun is second order: its error in the arrival time is a
-    # fraction of a step, plus up to one step of the band's detection.
+    # (the flow is autonomous).
+    expected = law.settling_time(jnp.asarray(ROLLOUT_Z0)) - law.settling_time(TOLERANCE)
+    return np.asarray(measured - expected)
+
+
+def test_rollouts_settle_at_the_closed_form_time_within_a_tenth_of_a_step(
+    rollout_settling_times,
+):
+    # The settling time is located within its step (on the step's linear interpolant), so
+    # what is left is Heun's own error in the arrival time, second order: measured at most
+    # 0.063 steps (Aldana-Lopez) at DT = 1e-4; without the location it was up to a step.
     for law, (measured, result) in zip(ROLLOUT_LAWS, rollout_settling_times, strict=True):
         assert bool(jnp.all(result == pj.RolloutResult.successful)), law
-        expected = law.settling_time(jnp.asarray(ROLLOUT_Z0)) - law.settling_time(TOLERANCE)
-        error_in_steps = np.asarray((measured - expected) / DT)
-        assert np.all(np.abs(error_in_steps) <= 2.0), (law, error_in_steps)
+        error_in_steps = _arrival_errors(law, measured) / DT
+        assert np.all(np.abs(error_in_steps) <= 0.1), (law, error_in_steps)
         assert np.all(np.asarray(measured) < float(law.predefined_time))
+
+
+def test_the_located_arrival_time_converges_at_the_integrators_order(
+    rollout_settling_times, rollout_settling_times_half_step
+):
+    # Heun is second order: halving the step divides the arrival-time error by about 4
+    # (measured 3.85 to 4.65 over the laws); a first-order error (the band detected at a
+    # sample, not located) would divide it by 2 at most.
+    pairs = zip(ROLLOUT_LAWS, rollout_settling_times, rollout_settling_times_half_step, strict=True)
+    for law, (coarse, _), (fine, result) in pairs:
+        assert bool(jnp.all(result == pj.RolloutResult.successful)), law
+        ratio = np.max(np.abs(_arrival_errors(law, coarse))) / np.max(
+            np.abs(_arrival_errors(law, fine))
+        )
+        assert ratio >= 3.0, (law, ratio)
 
 
 # --- in the controller ------------------------------------------------------------------
