@@ -125,7 +125,11 @@ def test_the_command_line_takes_the_budgets_as_loss_fields():
     from ptsmc_jax._cli._tune import parse_loss
 
     values = parse_loss("peak_control_budget=60,chattering_budget=4700,budget_weight=100")
-    loss = pj.TuningLoss(**values)
-    assert (loss.peak_control_budget, loss.chattering_budget, loss.budget_weight) == (
-        60.0, 4700.0, 100.0,
-    )  # fmt: skip
+    assert values == {
+        "peak_control_budget": 60.0,
+        "chattering_budget": 4700.0,
+        "budget_weight": 100.0,
+    }
+    assert pj.TuneConfig.from_dict({"loss": values}).loss == pj.TuningLoss(
+        peak_control_budget=60.0, chattering_budget=4700.0, budget_weight=100.0
+    )
