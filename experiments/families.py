@@ -9,23 +9,27 @@ The experiment of docs/families.md. Two parts:
    errors) is started from ``e(0) = r``, ``e'(0) = 0`` for ``r`` over ``decades``, and the
    time at which ``|e|`` enters the band ``band`` is measured. Beside it: each law's closed
    form ``T1(r)`` of the surface phase (the reaching phase adds at most ``T2``).
-2. **A fair comparison.** On the paper's arm with friction and the ENN, every law's shape
-   parameters and ``K`` are tuned by `ptsmc_jax.tune` with the same `TuneConfig` (method,
-   budget, loss weights, training states of the seed) and the same actuator limit
-   ``actuator_limit`` (so that every law has the same peak ``|u|``, and the same chattering
-   weight in the loss); then, on the same held-out states for every law and seed: the
-   settling-time distribution, the chattering and peak ``|u|`` reached, a sinusoidal
-   disturbance sweep beyond the margin ``K - ell`` of (39)-(40), and the worst-case
-   robustness ``rho`` (`ptsmc_jax.worst_case`) over the ENN's box. Repeated for every seed of
-   ``seeds``; docs/families.md ranks the laws only where the ranking holds for every seed.
+2. **A fair comparison.** On the paper's arm with friction and the ENN (no actuator limit),
+   every law's shape parameters and ``K`` are tuned by `ptsmc_jax.tune` with the same
+   `TuneConfig` (method, budget, loss weights, training states of the seed) and the same
+   *budgets* of the loss (`TuningLoss.peak_control_budget`, ``.chattering_budget``): the
+   default arctan law's (the paper's gains) largest per-state peak ``|u|`` and chattering over
+   the training states of every seed, on the tuning horizon (``budgets.json``), so every law
+   is tuned to at most the paper law's effort. The budgets reached are checked on the tuner's
+   training and held-out states, as the loss measures them. Then, on the same held-out states
+   for every law and seed: the settling-time distribution, the chattering and peak ``|u|``
+   reached, a sinusoidal disturbance sweep beyond the margin ``K - ell`` of (39)-(40), and the
+   worst-case robustness ``rho`` (`ptsmc_jax.worst_case`) over the ENN's box. Repeated for
+   every seed of ``seeds``; docs/families.md ranks two laws only where their order holds in
+   every seed.
 
-It writes ``results/families/decades.json`` and ``results/families/<law>/seed<k>.json`` (one
+It writes ``results/families/decades.json``, ``budgets.json`` and ``<law>/seed<k>.json`` (one
 per finished run: an interrupted experiment continues where it stopped; the configuration is
 saved beside them as ``config.json`` and a run made with another configuration is refused),
 then ``docs/figures/families_decades.png``, ``docs/figures/families_comparison.png`` and
 ``docs/figures/families.json`` (the configuration and every number of the page).
 
-Usage: ``python experiments/families.py [--report]`` (about 15 minutes on two shared cores
+Usage: ``python experiments/families.py [--report]`` (about 7 minutes on two shared cores
 with the sizes below; ``--report`` only redraws from the stored results).
 """
 
@@ -52,6 +56,9 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 import ptsmc_jax as pt  # noqa: E402
+
+# The tuner's own draw of a seed's training and held-out states (the budgets' states).
+from ptsmc_jax._workflows._tune_batches import sample_initial_states  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 SOLVERS = {"heun": diffrax.Heun(), "euler": diffrax.Euler()}
@@ -91,12 +98,20 @@ class FamiliesConfig:
     prescribed_noise: float = 1e-4
     # Part 2.
     seeds: tuple[int, ...] = (0, 1, 2, 3, 4)
-    actuator_limit: float = 100.0
+    # No shared actuator limit: the tuner enforces the budgets (TuningLoss.peak_control_budget,
+    # .chattering_budget), each the default arctan law's largest per-state value over the
+    # training states of every seed (budgets.json), times budget_scale.
+    actuator_limit: float | None = None
+    budget_scale: float = 1.0
+    budget_weight: float = 1e3
     tune_method: str = "cmaes"
-    tune_steps: int = 12
+    # 24 generations of 8 on 16 training states: the budgets bind per training state, and
+    # in a first run with 8 states and 12 generations a tuned law exceeded the peak budget by
+    # up to 24 % on held-out states of the same box (docs/families.md).
+    tune_steps: int = 24
     population_size: int = 8
-    batch_size: int = 8
-    heldout_size: int = 8
+    batch_size: int = 16
+    heldout_size: int = 16
     t1: float = 1.0
     dt: float = 5e-4
     evaluation_t1: float = 2.0
@@ -239,7 +254,66 @@ def prescribed_input_near_the_time(config: FamiliesConfig) -> list[dict[str, Any
 
 def _paper_loop(controller: Any, config: FamiliesConfig) -> pt.ClosedLoop:
     system = _with_controller(pt.paper_example("ptntsmc", "enn"), controller)
+    if config.actuator_limit is None:
+        return system
     return eqx.tree_at(lambda loop: loop.actuator, system, pt.Actuator(limit=config.actuator_limit))
+
+
+def _tune_config(name: str, seed: int, config: FamiliesConfig, loss: pt.TuningLoss):
+    return pt.TuneConfig(
+        parameters=(*TUNED[name], "K"),
+        method=config.tune_method,
+        steps=config.tune_steps,
+        population_size=config.population_size,
+        batch_size=config.batch_size,
+        heldout_size=config.heldout_size,
+        seed=seed,
+        t1=config.t1,
+        dt=config.dt,
+        evaluation_t1=config.t1,  # the tuner's own held-out check: the budgets' horizon
+        evaluation_dt=config.dt,
+        loss=loss,
+    )
+
+
+def _per_state_budget_terms(
+    system: pt.ClosedLoop, states: Any, config: FamiliesConfig, loss: pt.TuningLoss
+) -> dict[str, list[float]]:
+    """Per state: the peak ``|u|`` and the chattering ``C`` (+ ``H``, zero for this
+    discontinuous loop) that the budgets cap, on the tuning horizon, as the loss measures them."""
+    measuring = dataclasses.replace(loss, peak_control_budget=loss.peak_control_budget or 1.0)
+    evaluation = pt.evaluate_gains(
+        system,
+        states,
+        options=pt.RolloutOptions(t1=config.t1, dt=config.dt, tolerance=loss.tolerance),
+        loss=measuring,
+    )
+    terms = evaluation.terms
+    assert terms.peak_control is not None
+    chattering = np.asarray(terms.chattering) + np.asarray(terms.hidden_chattering)
+    return {
+        "peak_control": np.asarray(terms.peak_control, dtype=float).tolist(),
+        "chattering": chattering.astype(float).tolist(),
+        "diverged": np.asarray(evaluation.diverged).tolist(),
+    }
+
+
+def budgets(config: FamiliesConfig) -> dict[str, Any]:
+    """The budgets: the default arctan law's (the paper's gains) largest per-state peak
+    ``|u|`` and chattering over the training states of every seed, times ``budget_scale``."""
+    system = _paper_loop(_law_controller("arctan", config), config)
+    loss = pt.TuningLoss()
+    per_seed = {}
+    for seed in config.seeds:
+        train, _ = sample_initial_states(_tune_config("arctan", seed, config, loss))
+        per_seed[str(seed)] = _per_state_budget_terms(system, train, config, loss)
+    peak = max(max(v["peak_control"]) for v in per_seed.values())
+    chattering = max(max(v["chattering"]) for v in per_seed.values())
+    return {
+        "peak_control_budget": config.budget_scale * peak,
+        "chattering_budget": config.budget_scale * chattering,
+        "arctan_default": per_seed,
+    }
 
 
 def _metrics(result: pt.SweepResult, bound: float) -> dict[str, Any]:
@@ -257,23 +331,32 @@ def _metrics(result: pt.SweepResult, bound: float) -> dict[str, Any]:
     }
 
 
-def compare_one(name: str, seed: int, config: FamiliesConfig) -> dict[str, Any]:
+def compare_one(
+    name: str, seed: int, config: FamiliesConfig, budget: dict[str, Any]
+) -> dict[str, Any]:
     start = time.perf_counter()
     system = _paper_loop(_law_controller(name, config), config)
-    tune_config = pt.TuneConfig(
-        parameters=(*TUNED[name], "K"),
-        method=config.tune_method,
-        steps=config.tune_steps,
-        population_size=config.population_size,
-        batch_size=config.batch_size,
-        heldout_size=config.heldout_size,
-        seed=seed,
-        t1=config.t1,
-        dt=config.dt,
-        evaluation_t1=config.evaluation_t1,
-        evaluation_dt=config.dt,
+    loss = pt.TuningLoss(
+        peak_control_budget=budget["peak_control_budget"],
+        chattering_budget=budget["chattering_budget"],
+        budget_weight=config.budget_weight,
     )
+    tune_config = _tune_config(name, seed, config, loss)
     tuned = pt.tune(system, config=tune_config)
+    train, heldout = sample_initial_states(tune_config)
+    count = config.evaluation_states
+    evaluation_states = pt.BoxSampler().sample(config.evaluation_seed, np.arange(count), count)
+    achieved = {
+        label: {
+            when: _per_state_budget_terms(candidate, states, config, loss)
+            for when, candidate in (("before", system), ("after", tuned.system))
+        }
+        for label, states in (
+            ("train", train),
+            ("heldout", heldout),
+            ("evaluation", evaluation_states),
+        )
+    }
     options = pt.RolloutOptions(t1=config.evaluation_t1, dt=config.dt, tolerance=config.tolerance)
     bound = tuned.system.controller.predefined_bound
     assert bound is not None  # every law gives the PT-NTSMC a predefined bound
@@ -291,6 +374,8 @@ def compare_one(name: str, seed: int, config: FamiliesConfig) -> dict[str, Any]:
         "parameters": tuned.parameters,
         "initial_parameters": tuned.initial_parameters,
         "evaluation": _metrics(evaluation, bound),
+        "budget_terms": achieved,
+        "tune_heldout": tuned.evaluation,
         "disturbance": {},
     }
     for amplitude in config.disturbance_amplitudes:
@@ -362,9 +447,28 @@ def _figure_decades(decades: dict[str, Any], path: Path) -> None:
     plt.close(figure)
 
 
-def _figure_comparison(runs: dict[str, list[dict[str, Any]]], config: FamiliesConfig, path: Path):
-    figure, axes = plt.subplots(1, 3, figsize=(12, 4))
+def _figure_comparison(
+    runs: dict[str, list[dict[str, Any]]],
+    config: FamiliesConfig,
+    budget: dict[str, Any],
+    path: Path,
+):
+    figure, axes = plt.subplots(1, 4, figsize=(16, 4))
     names = list(runs)
+    for i, name in enumerate(names):
+        for run in runs[name]:
+            b = _budget_summary(run)
+            for label, marker in (("train", "o"), ("heldout", "s")):
+                peak = b[label]["after"]["peak_control_max"] / budget["peak_control_budget"]
+                chat = b[label]["after"]["chattering_max"] / budget["chattering_budget"]
+                axes[3].plot(i - 0.12, peak, marker, color="C0", alpha=0.6, ms=4)
+                axes[3].plot(i + 0.12, chat, marker, color="C1", alpha=0.6, ms=4)
+    axes[3].plot([], [], "o", color="C0", label="peak |u| (o train, s held-out)")
+    axes[3].plot([], [], "o", color="C1", label="chattering (o train, s held-out)")
+    axes[3].axhline(1.0, color="k", lw=1)
+    axes[3].set_xticks(range(len(names)), names, rotation=30)
+    axes[3].set_ylabel("largest per-state value / budget (per seed)")
+    axes[3].legend(fontsize=7, loc="lower left")
     settling = [
         [t for run in runs[name] for t in run["evaluation"]["settling_time"] if t is not None]
         for name in names
@@ -392,13 +496,39 @@ def _figure_comparison(runs: dict[str, list[dict[str, Any]]], config: FamiliesCo
     plt.close(figure)
 
 
-def _rankings(runs: dict[str, list[dict[str, Any]]], config: FamiliesConfig) -> dict[str, Any]:
-    """Per criterion and seed, the laws ordered from best to worst, and which laws are best
-    (or tied best) in every seed: a ranking is reported only where it holds across seeds."""
-    criteria = {
-        "settling_time_median": lambda run: run["evaluation"]["settling_time_median"] or math.inf,
-        "chattering_mean": lambda run: run["evaluation"]["chattering_mean"],
-        "disturbance_within_bound": lambda run: (
+def _budget_summary(run: dict[str, Any]) -> dict[str, Any]:
+    """Per set of states (the seed's training and held-out states of the tuner, the 48
+    evaluation states) and before/after tuning: the largest peak ``|u|``, the largest and the
+    mean chattering (tuning horizon), as the budgets measure them."""
+    return {
+        label: {
+            when: {
+                "peak_control_max": float(max(terms["peak_control"])),
+                "chattering_max": float(max(terms["chattering"])),
+                "chattering_mean": float(np.mean(terms["chattering"])),
+            }
+            for when, terms in by_when.items()
+        }
+        for label, by_when in run["budget_terms"].items()
+    }
+
+
+#: The criteria ranked, each a key of a run (smaller is better) and its description.
+CRITERIA: dict[str, tuple[Any, str]] = {
+    "settling_time_median": (
+        lambda run, config: run["evaluation"]["settling_time_median"] or math.inf,
+        "median settling time, held-out states",
+    ),
+    "settling_time_max": (
+        lambda run, config: run["evaluation"]["settling_time_max"],
+        "largest settling time, held-out states",
+    ),
+    "chattering_mean": (
+        lambda run, config: run["evaluation"]["chattering_mean"],
+        "mean chattering over 2 s, held-out states",
+    ),
+    "disturbance_within_bound": (
+        lambda run, config: (
             -float(
                 np.mean(
                     [
@@ -408,27 +538,45 @@ def _rankings(runs: dict[str, list[dict[str, Any]]], config: FamiliesConfig) -> 
                 )
             )
         ),
-        "worst_case_rho": lambda run: -run["worst_case"]["rho"],
-    }
+        "fraction within the bound, mean over the sine amplitudes (larger is better)",
+    ),
+    "worst_case_rho": (
+        lambda run, config: -run["worst_case"]["rho"],
+        "worst-case rho over the ENN box (larger is better)",
+    ),
+}
+
+
+def _rankings(runs: dict[str, list[dict[str, Any]]], config: FamiliesConfig) -> dict[str, Any]:
+    """Per criterion: the laws ordered from best to worst in each seed, the ranks, and every
+    pair of laws whose order is the same (strictly) in every seed: a ranking is reported only
+    where it holds across seeds."""
     out: dict[str, Any] = {}
-    for criterion, key in criteria.items():
-        orders, best_sets, values_by_seed = [], [], []
-        for seed_index in range(len(config.seeds)):
-            values = {name: float(key(runs[name][seed_index])) for name in runs}
-            ordered = sorted(values, key=lambda name: values[name])
-            orders.append(ordered)
-            best = min(values.values())
-            best_sets.append({name for name, value in values.items() if value == best})
-            values_by_seed.append(values)
-        always_best = set.intersection(*best_sets) if best_sets else set()
+    names = list(runs)
+    for criterion, (key, description) in CRITERIA.items():
+        values_by_seed = [
+            {name: float(key(runs[name][index], config)) for name in names}
+            for index in range(len(config.seeds))
+        ]
+        orders = [sorted(names, key=lambda name: values[name]) for values in values_by_seed]
+        ranks = {name: [order.index(name) + 1 for order in orders] for name in names}
+        holds = [
+            [a, b]
+            for a in names
+            for b in names
+            if a != b and all(values[a] < values[b] for values in values_by_seed)
+        ]
+        best = [name for name in names if all(a == name or [name, a] in holds for a in names)]
+        worst = [name for name in names if all(a == name or [a, name] in holds for a in names)]
         out[criterion] = {
+            "description": description,
             "orders": orders,
+            "ranks": ranks,
             "values": values_by_seed,
             "same_order_every_seed": all(order == orders[0] for order in orders),
-            "best_or_tied_every_seed": sorted(always_best),
-            "worst_every_seed": sorted(
-                {o[-1] for o in orders} if len({o[-1] for o in orders}) == 1 else set()
-            ),
+            "pairs_holding_every_seed": holds,
+            "best_every_seed": best,
+            "worst_every_seed": worst,
         }
     return out
 
@@ -480,11 +628,45 @@ def _markdown(summary: dict[str, Any], config: FamiliesConfig) -> str:
                 )
             lines.append("")
     runs = summary.get("runs")
-    if runs:
+    budget = summary.get("budget")
+    if runs and budget is not None:
+        peak_budget, chattering_budget = budget["peak_control_budget"], budget["chattering_budget"]
+        lines += [
+            f"**Budgets**: peak $|u| \\le {peak_budget:.4g}$ and chattering $\\le"
+            f" {chattering_budget:.4g}$ per trajectory (horizon {config.t1:g} s), the default"
+            " arctan law's largest values over the training states of every seed. Achieved,"
+            " per law and seed, on the tuner's training and held-out states (the largest"
+            " per-state value; ✓: within the budget, to 0.1 %), and the mean chattering on the"
+            f" held-out states (default arctan: {budget['arctan_default_heldout_mean']:.4g}):",
+            "",
+            "| law | seed | peak \\|u\\| train | peak \\|u\\| held-out | chattering train |"
+            " chattering held-out | mean chattering held-out | peak \\|u\\| on the"
+            f" {config.evaluation_states} evaluation states (wider box; default arctan"
+            f" {budget['arctan_default_evaluation_peak']:.4g}) |",
+            "|---|---|---|---|---|---|---|---|",
+        ]
+
+        def cell(value: float, limit: float) -> str:
+            return f"{value:.4g} {'✓' if value <= limit * 1.001 else '✗'}"
+
+        for name, entries in runs.items():
+            for e in entries:
+                b = e["budget"]
+                lines.append(
+                    f"| {name} | {e['seed']} | "
+                    f"{cell(b['train']['after']['peak_control_max'], peak_budget)} | "
+                    f"{cell(b['heldout']['after']['peak_control_max'], peak_budget)} | "
+                    f"{cell(b['train']['after']['chattering_max'], chattering_budget)} | "
+                    f"{cell(b['heldout']['after']['chattering_max'], chattering_budget)} | "
+                    f"{b['heldout']['after']['chattering_mean']:.4g} | "
+                    f"{b['evaluation']['after']['peak_control_max']:.4g} |"
+                )
+        lines.append("")
         amplitudes = config.disturbance_amplitudes[-2:]
         lines += [
             f"**Fair comparison** (mean ± standard deviation over the {len(config.seeds)} seeds;"
-            f" {config.evaluation_states} held-out states, the same for every law and seed):",
+            f" {config.evaluation_states} held-out states, the same for every law and seed;"
+            f" horizon {config.evaluation_t1:g} s):",
             "",
             r"| law | median settling [s] | max settling [s] | chattering | peak \|u\| | "
             + " | ".join(f"within bound at {a:g} rad/s²" for a in amplitudes)
@@ -504,15 +686,38 @@ def _markdown(summary: dict[str, Any], config: FamiliesConfig) -> str:
                 _mean_sd([e["worst_case"]["rho"] for e in entries]),
             ]
             lines.append(f"| {name} | {' | '.join(cells)} |")
-        lines += ["", "**Rankings that hold in every seed:**", ""]
-        for criterion, ranking in summary["rankings"].items():
-            best = ", ".join(ranking["best_or_tied_every_seed"]) or "none"
-            order = " < ".join(ranking["orders"][0]) if ranking["same_order_every_seed"] else None
-            text = f"- `{criterion}`: best (or tied best) in every seed: {best}"
-            text += f"; the whole order holds: {order}" if order else "; no full order holds"
-            worst = ", ".join(ranking["worst_every_seed"])
-            text += f"; worst in every seed: {worst}." if worst else "."
-            lines.append(text)
+        rankings = summary["rankings"]
+        seeds = ", ".join(str(seed) for seed in config.seeds)
+        lines += [
+            "",
+            f"**Ranks** (1 = best) of each law in seeds {seeds}, per criterion; **bold**: the"
+            " same rank in every seed:",
+            "",
+            "| law | " + " | ".join(f"`{c}`" for c in rankings) + " |",
+            "|---|" + "---|" * len(rankings),
+        ]
+        for name in runs:
+            cells = []
+            for ranking in rankings.values():
+                ranks = ranking["ranks"][name]
+                text = ", ".join(str(r) for r in ranks)
+                cells.append(f"**{text}**" if len(set(ranks)) == 1 else text)
+            lines.append(f"| {name} | {' | '.join(cells)} |")
+        lines += ["", "**What holds in every seed** (A < B: A better than B in every seed):", ""]
+        for criterion, ranking in rankings.items():
+            pairs = ranking["pairs_holding_every_seed"]
+            text = f"- `{criterion}` ({ranking['description']}): "
+            if ranking["same_order_every_seed"]:
+                text += "the whole order holds: " + " < ".join(ranking["orders"][0])
+            elif pairs:
+                text += "; ".join(f"{a} < {b}" for a, b in pairs) + "; no other pair"
+            else:
+                text += "no pair of laws keeps its order"
+            if ranking["best_every_seed"]:
+                text += f"; best in every seed: {', '.join(ranking['best_every_seed'])}"
+            if ranking["worst_every_seed"]:
+                text += f"; worst in every seed: {', '.join(ranking['worst_every_seed'])}"
+            lines.append(text + ".")
     return "\n".join(lines) + "\n"
 
 
@@ -543,13 +748,18 @@ def main(argv: list[str] | None = None) -> int:
     decades_path = out / "decades.json"
     if not decades_path.exists() and not args.report:
         decades_path.write_text(json.dumps(settling_by_decade(config), indent=1))
+    budgets_path = out / "budgets.json"
+    if not budgets_path.exists() and not args.report:
+        budgets_path.write_text(json.dumps(budgets(config), indent=1))
+    budget = json.loads(budgets_path.read_text()) if budgets_path.exists() else None
     runs: dict[str, list[dict[str, Any]]] = {}
     for name in config.laws:
         for seed in config.seeds:
             path = out / name / f"seed{seed}.json"
             if not path.exists() and not args.report:
+                assert budget is not None
                 path.parent.mkdir(parents=True, exist_ok=True)
-                entry = compare_one(name, seed, config)
+                entry = compare_one(name, seed, config, budget)
                 path.write_text(json.dumps(entry, indent=1))
                 print(f"{name} seed {seed}: {entry['wall_s']:.1f} s", flush=True)
             if path.exists():
@@ -560,13 +770,34 @@ def main(argv: list[str] | None = None) -> int:
         _figure_decades(decades, figures / "families_decades.png")
     complete = {name: r for name, r in runs.items() if len(r) == len(config.seeds)}
     summary: dict[str, Any] = {"config": dataclasses.asdict(config), "decades": decades}
-    if complete:
-        _figure_comparison(complete, config, figures / "families_comparison.png")
+    if budget is not None:
+        summary["budget"] = {
+            "peak_control_budget": budget["peak_control_budget"],
+            "chattering_budget": budget["chattering_budget"],
+        }
+    if complete and budget is not None:
+        arctan = complete.get("arctan", [])
+        summary["budget"]["arctan_default_heldout_mean"] = (
+            float(
+                np.mean(
+                    [_budget_summary(r)["heldout"]["before"]["chattering_mean"] for r in arctan]
+                )
+            )
+            if arctan
+            else math.nan
+        )
+        summary["budget"]["arctan_default_evaluation_peak"] = max(
+            (_budget_summary(r)["evaluation"]["before"]["peak_control_max"] for r in arctan),
+            default=math.nan,
+        )
+        assert budget is not None
+        _figure_comparison(complete, config, budget, figures / "families_comparison.png")
         summary["rankings"] = _rankings(complete, config)
         summary["runs"] = {
             name: [
                 {key: run[key] for key in ("seed", "parameters", "worst_case", "wall_s")}
                 | {
+                    "budget": _budget_summary(run),
                     "evaluation": {
                         k: v for k, v in run["evaluation"].items() if k != "settling_time"
                     },
