@@ -335,9 +335,10 @@ def test_gradient_through_an_implicit_rollout_matches_finite_differences():
         assert float(analytic) == pytest.approx(float(difference), rel=1e-6)
 
 
-@pytest.mark.parametrize("controller", ["finite_time", "linear"])
+@pytest.mark.parametrize("controller", ["finite_time", "linear", "prescribed_time"])
 def test_implicit_removes_the_chattering_of_the_other_controllers(controller):
-    """The terminal SMC (its step mu h) and the linear SMC, on the arm without friction."""
+    """The terminal SMC (its step mu h), the linear SMC and the prescribed-time SMC (its
+    reaching law implicit, its time-varying gain explicit), on the arm without friction."""
     loop = pj.paper_example(controller, "exact", friction=False)
     metrics = {
         discretisation: pj.simulate(
