@@ -285,9 +285,8 @@ class ClosedLoop(eqx.Module):
         )
         waiting = held._replace(countdown=held.countdown - 1)
         # Not a lax.cond, though a single rollout would then compute the law at sample
-        # instants only (1.3-3.5x faster at Ts = 10 dt, measured): its branch compiles to other
-        # roundings, and a sampled rollout would no longer equal the batched one and, at
-        # Ts = dt, the continuous loop, bit for bit.
+        # instants only: its branch compiles to other roundings, and a sampled rollout would
+        # no longer equal the batched one and, at Ts = dt, the continuous loop, bit for bit.
         take = held.countdown <= 0.5
         new = jax.tree.map(lambda a, b: jnp.where(take, a, b), sampled, waiting)
         return state._replace(held=new)

@@ -1,6 +1,7 @@
 """Controllers: compositions of a sliding surface, a saturation and a reaching law, (24)."""
 
 import abc
+import inspect
 from typing import ClassVar, NamedTuple
 
 import equinox as eqx
@@ -13,7 +14,7 @@ from jaxtyping import Array, ArrayLike
 from .._core._validation import check_instance, check_interval, check_positive, real_array
 from ._constraints import Declarations, ParameterInfo, parameter
 from ._functions import AbstractSwitching, HardSign, abs_power, signed_power
-from ._implicit import implicit_reaching_term
+from ._implicit import implicit_reaching_term, reaching_term
 from ._laws import LAW_HINT, AbstractPredefinedTimeLaw
 from ._reaching import (
     SWITCHING_HINT,
@@ -193,10 +194,7 @@ class SlidingModeController(AbstractController):
         fhat, input_gain = jnp.asarray(fhat), jnp.asarray(input_gain)
         s = self.surface(e, edot)
         rate = self.surface.rate_terms(e, edot, self.saturation_bound)
-        if step is None:
-            reaching = self.reaching_law(s)
-        else:
-            reaching = implicit_reaching_term(self.reaching_law, s, step)
+        reaching = reaching_term(self.reaching_law, s, step)
         acceleration = reference_acceleration - fhat - rate.singular - rate.regular - reaching
         return ControlOutput(control=acceleration / input_gain, sliding=s)
 
@@ -264,6 +262,7 @@ def ptntsmc(
     """
     switching = _switching(switching)
     given = {"T1": T1, "eta1": eta1, "T2": T2, "eta2": eta2, "alpha": alpha, "beta": beta}
+    defaults = inspect.signature(ptntsmc).parameters  # the law replaces them only as defaults
     replaced = {
         "surface_law": ("T1", "eta1") + (("alpha", "beta") if reaching_law is not None else ()),
         "reaching_law": ("T2", "eta2") + (("alpha", "beta") if surface_law is not None else ()),
@@ -273,7 +272,7 @@ def ptntsmc(
             continue
         check_instance(option, law, AbstractPredefinedTimeLaw, hint=LAW_HINT)
         for name in replaced[option]:
-            if not _is_default(given[name], _PTNTSMC_DEFAULTS[name]):
+            if not _is_default(given[name], defaults[name].default):
                 raise ValueError(
                     f"{name} = {given[name]!r} is not allowed with {option}: the law replaces "
                     f"it; give the law its parameters (e.g. {type(law).__name__}("
@@ -292,9 +291,6 @@ def ptntsmc(
         else LawReachingLaw(law=reaching_law, K=K, switching=switching)
     )
     return SlidingModeController(surface=surface, reaching_law=reaching, saturation_bound=h)
-
-
-_PTNTSMC_DEFAULTS = {"T1": 0.5, "T2": 0.5, "eta1": 0.2, "eta2": 0.2, "alpha": 1.0, "beta": 1.0}
 
 
 def _is_default(value: ArrayLike, default: float) -> bool:
@@ -623,11 +619,7 @@ class PrescribedTimeController(AbstractController):
             - mu1 * edot
             - mu1_rate * e
             - mu2 * s
-            - (
-                self.reaching_law(s)
-                if step is None
-                else implicit_reaching_term(self.reaching_law, s, step)
-            )
+            - reaching_term(self.reaching_law, s, step)
         )
         return ControlOutput(control=acceleration / jnp.asarray(input_gain), sliding=s)
 

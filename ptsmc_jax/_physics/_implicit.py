@@ -99,3 +99,10 @@ def implicit_reaching_term(law: AbstractReachingLaw, s: ArrayLike, step: ArrayLi
     rho = rho0 - _residual(law, rho0, safe_target, step) / derivative
     outside = jnp.sign(s) * (law.continuous(rho) + gain)
     return jnp.where(moving, outside, s / step)
+
+
+def reaching_term(law: AbstractReachingLaw, s: ArrayLike, step: ArrayLike | None = None) -> Array:
+    """The reaching term a controller applies: ``r(s)`` as written for ``step`` ``None`` (the
+    explicit discretisation), else its backward-Euler term ``r_h(s)``
+    (`implicit_reaching_term`) over the step ``h``."""
+    return law(s) if step is None else implicit_reaching_term(law, s, step)

@@ -224,6 +224,30 @@ class AbstractManipulator(AbstractPlant):
         return jnp.concatenate([dq, acceleration])
 
 
+def _two_link_mass_matrix(p1: Array, p2: Array, p3: Array, q: JointVector) -> JointMatrix:
+    """``M(q2) = [[p1 + p2 + 2 p3 cos q2, p2 + p3 cos q2], [p2 + p3 cos q2, p2]]``."""
+    c = jnp.cos(q[1])
+    m12 = p2 + p3 * c
+    return jnp.stack([jnp.stack([p1 + p2 + 2 * p3 * c, m12]), jnp.stack([m12, p2 + 0 * c])])
+
+
+def _two_link_coriolis_matrix(p3: Array, q: JointVector, dq: JointVector) -> JointMatrix:
+    """``C = [[h q2', h (q1' + q2')], [-h q1', 0]]``, ``h = -p3 sin q2``."""
+    h = -p3 * jnp.sin(q[1])
+    return jnp.stack([jnp.stack([h * dq[1], h * (dq[0] + dq[1])]), jnp.stack([-h * dq[0], 0 * h])])
+
+
+def _two_link_gravity_torque(p4: Array, p5: Array, gravity: Array, q: JointVector) -> JointVector:
+    """``G = (p4 g0 cos q1 + p5 g0 cos(q1 + q2), p5 g0 cos(q1 + q2))``."""
+    outer = p5 * gravity * jnp.cos(q[0] + q[1])
+    return jnp.stack([p4 * gravity * jnp.cos(q[0]) + outer, outer])
+
+
+def _two_link_potential_energy(p4: Array, p5: Array, gravity: Array, q: JointVector) -> Scalar:
+    """``V = p4 g0 sin q1 + p5 g0 sin(q1 + q2)``, with ``G = dV/dq``."""
+    return gravity * (p4 * jnp.sin(q[0]) + p5 * jnp.sin(q[0] + q[1]))
+
+
 def _two_link_joint_bounds(p1: Array, p2: Array, p3: Array, friction_bounds: Array) -> JointVector:
     """``sup over q2 of sum_j |M^{-1}_ij(q2)| Fbar_j`` for the two-link arm: the larger of
     its values at ``cos q2 = +1`` and ``-1`` (why: `LumpedTwoLinkArm.joint_disturbance_bounds`).
@@ -319,30 +343,19 @@ class LumpedTwoLinkArm(AbstractManipulator):
 
     def mass_matrix(self, q: JointVector) -> JointMatrix:
         """``M(q2)`` in the lumped coefficients."""
-        c = jnp.cos(q[1])
-        m12 = self.p2 + self.p3 * c
-        return jnp.stack(
-            [
-                jnp.stack([self.p1 + self.p2 + 2 * self.p3 * c, m12]),
-                jnp.stack([m12, self.p2 + 0 * c]),
-            ]
-        )
+        return _two_link_mass_matrix(self.p1, self.p2, self.p3, q)
 
     def coriolis_matrix(self, q: JointVector, dq: JointVector) -> JointMatrix:
         """``C = [[h q2', h (q1' + q2')], [-h q1', 0]]``, ``h = -p3 sin q2``."""
-        h = -self.p3 * jnp.sin(q[1])
-        return jnp.stack(
-            [jnp.stack([h * dq[1], h * (dq[0] + dq[1])]), jnp.stack([-h * dq[0], 0 * h])]
-        )
+        return _two_link_coriolis_matrix(self.p3, q, dq)
 
     def gravity_torque(self, q: JointVector) -> JointVector:
         """``G = (p4 g0 cos q1 + p5 g0 cos(q1 + q2), p5 g0 cos(q1 + q2))``."""
-        outer = self.p5 * self.gravity * jnp.cos(q[0] + q[1])
-        return jnp.stack([self.p4 * self.gravity * jnp.cos(q[0]) + outer, outer])
+        return _two_link_gravity_torque(self.p4, self.p5, self.gravity, q)
 
     def potential_energy(self, q: JointVector) -> Scalar:
         """``V = p4 g0 sin q1 + p5 g0 sin(q1 + q2)``, with ``G = dV/dq``."""
-        return self.gravity * (self.p4 * jnp.sin(q[0]) + self.p5 * jnp.sin(q[0] + q[1]))
+        return _two_link_potential_energy(self.p4, self.p5, self.gravity, q)
 
     def joint_disturbance_bounds(self) -> JointVector:
         """``sup over q2 of sum_j |M^{-1}_ij(q2)| Fbar_j`` per joint, in closed form: the
@@ -419,44 +432,28 @@ class TwoLinkArm(AbstractManipulator):
             friction=self.friction,
         )
 
+    # The rods' M, C, G and V are the lumped ones with the rods' coefficients (`lumped`).
+
     def mass_matrix(self, q: JointVector) -> JointMatrix:
         """``M(q2)`` of the two rods."""
-        lc1, lc2 = self.l1 / 2, self.l2 / 2
-        inertia1, inertia2 = self.m1 * self.l1**2 / 12, self.m2 * self.l2**2 / 12
-        c = jnp.cos(q[1])
-        m11 = (
-            inertia1
-            + inertia2
-            + self.m1 * lc1**2
-            + self.m2 * (self.l1**2 + lc2**2 + 2 * self.l1 * lc2 * c)
-        )
-        m12 = inertia2 + self.m2 * (lc2**2 + self.l1 * lc2 * c)
-        m22 = inertia2 + self.m2 * lc2**2 + 0 * c
-        return jnp.stack([jnp.stack([m11, m12]), jnp.stack([m12, m22])])
+        p1, p2, p3, _, _ = self._lumped()
+        return _two_link_mass_matrix(p1, p2, p3, q)
 
     def coriolis_matrix(self, q: JointVector, dq: JointVector) -> JointMatrix:
         """``C = [[h q2', h (q1' + q2')], [-h q1', 0]]``, ``h = -m2 l1 lc2 sin q2``."""
-        h = -self.m2 * self.l1 * (self.l2 / 2) * jnp.sin(q[1])
-        return jnp.stack(
-            [jnp.stack([h * dq[1], h * (dq[0] + dq[1])]), jnp.stack([-h * dq[0], 0 * h])]
-        )
+        return _two_link_coriolis_matrix(self._lumped()[2], q, dq)
 
     def gravity_torque(self, q: JointVector) -> JointVector:
         """``G1 = (m1 lc1 + m2 l1) g0 cos q1 + m2 lc2 g0 cos(q1 + q2)``,
         ``G2 = m2 lc2 g0 cos(q1 + q2)``."""
-        lc1, lc2 = self.l1 / 2, self.l2 / 2
-        outer = self.m2 * lc2 * self.gravity * jnp.cos(q[0] + q[1])
-        inner = (self.m1 * lc1 + self.m2 * self.l1) * self.gravity * jnp.cos(q[0])
-        return jnp.stack([inner + outer, outer])
+        _, _, _, p4, p5 = self._lumped()
+        return _two_link_gravity_torque(p4, p5, self.gravity, q)
 
     def potential_energy(self, q: JointVector) -> Scalar:
         """``V = (m1 lc1 + m2 l1) g0 sin q1 + m2 lc2 g0 sin(q1 + q2)``, the heights of the
         centres, with ``G = dV/dq``."""
-        lc1, lc2 = self.l1 / 2, self.l2 / 2
-        return self.gravity * (
-            (self.m1 * lc1 + self.m2 * self.l1) * jnp.sin(q[0])
-            + self.m2 * lc2 * jnp.sin(q[0] + q[1])
-        )
+        _, _, _, p4, p5 = self._lumped()
+        return _two_link_potential_energy(p4, p5, self.gravity, q)
 
     def joint_disturbance_bounds(self) -> JointVector:
         """``sup over q2 of sum_j |M^{-1}_ij(q2)| Fbar_j`` per joint, in closed form: the
